@@ -21,9 +21,8 @@ async fn expanded_runs_travel_the_wire_intact() {
         Bus::open(&BusConfig { listen: vec![endpoint.clone()], ..BusConfig::default() })
             .await
             .unwrap();
-    let peer = Bus::open(&BusConfig { connect: vec![endpoint], ..BusConfig::default() })
-        .await
-        .unwrap();
+    let peer =
+        Bus::open(&BusConfig { connect: vec![endpoint], ..BusConfig::default() }).await.unwrap();
     let keys = Keys::new("wire-test").unwrap();
 
     // A coordinator that hands out the runs in order, one per work request.

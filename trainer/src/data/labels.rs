@@ -106,10 +106,7 @@ mod tests {
     /// The tables of datasets.md, written out as (raw, common) pairs; every id not listed maps to 0.
     fn check(dataset: Dataset, table: &[(u32, u8)], max_raw: u32) {
         for raw in 0..=max_raw {
-            let want = table
-                .iter()
-                .find(|(r, _)| *r == raw)
-                .map_or(IGNORE, |(_, c)| *c);
+            let want = table.iter().find(|(r, _)| *r == raw).map_or(IGNORE, |(_, c)| *c);
             assert_eq!(dataset.to_common(raw), want, "{dataset:?} raw id {raw}");
         }
     }
