@@ -31,7 +31,7 @@ fn text(bytes: &[u8]) -> String {
 }
 
 fn fixtures() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/fixtures")
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/fixtures")
 }
 
 /// Width and height from a PNG's IHDR chunk.

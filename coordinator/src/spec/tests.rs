@@ -84,11 +84,11 @@ fn snapshot_smoke() {
     insta::assert_snapshot!("smoke", listing(&ok(SMOKE)));
 }
 
-/// The sweep files against the paper's tables in shared/spec/paper_tables.json.
+/// The sweep files against the paper's tables in data/paper_tables.json.
 #[test]
 fn sweep_files_follow_the_paper() {
     let tables: serde_json::Value =
-        serde_json::from_str(include_str!("../../../../shared/spec/paper_tables.json")).unwrap();
+        serde_json::from_str(include_str!("../../../data/paper_tables.json")).unwrap();
 
     let noise = ok(NOISE);
     let ratios: Vec<f64> = noise.runs().map(|r| r.spec.noise.ratio).collect();

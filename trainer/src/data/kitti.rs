@@ -244,7 +244,7 @@ mod tests {
     use super::*;
 
     fn fixture() -> PathBuf {
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/fixtures/semantickitti")
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/fixtures/semantickitti")
     }
 
     fn id(frame: u32) -> ScanId {

@@ -521,7 +521,7 @@ mod tests {
     const SD_TOKEN: &str = "5f6c1e0a0c3b444b97e78d2aa3fa34d2";
 
     fn fixture() -> PathBuf {
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/fixtures/nuscenes")
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/fixtures/nuscenes")
     }
 
     fn id() -> ScanId {

@@ -297,7 +297,7 @@ mod tests {
     use super::*;
 
     fn fixtures() -> PathBuf {
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/fixtures")
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/fixtures")
     }
 
     /// Copies the fixture scan into `seq` of a temp root as `frames` frames.
