@@ -1,8 +1,10 @@
 //! The training side of the sweep tool: LiDAR data (readers, synthetic domains, label noise,
-//! augmentations, voxels and kernel maps) and, in later layers, sparse convolution, MinkUNet,
-//! losses, methods and the training loop.
+//! augmentations, voxels and kernel maps), sparse convolution and MinkUNet in burn, and, in later
+//! layers, losses, methods and the training loop.
 //!
 //! This crate is not the orchestration: it never touches Zenoh directly and knows nothing of
 //! sweeps. It is plain synchronous code, so that every part can be tested without a network.
 
 pub mod data;
+pub mod model;
+pub mod sparse;
