@@ -167,10 +167,24 @@ pub fn read_raw_labels(path: &Path) -> Result<Vec<u32>> {
 /// Checks a frame's two files from their sizes alone (existence, whole records, equal counts),
 /// without reading them. Returns the number of points.
 pub fn check_pair(points_path: &Path, labels_path: &Path) -> Result<u64> {
-    let size =
-        |p: &Path| std::fs::metadata(p).map(|m| m.len()).map_err(|e| DataError::io("stat", p, e));
-    let points = record_count(points_path, size(points_path)?, POINT_BYTES)?;
-    let labels = record_count(labels_path, size(labels_path)?, LABEL_BYTES)?;
+    let points = record_count(points_path, file_size(points_path)?, POINT_BYTES)?;
+    let labels = record_count(labels_path, file_size(labels_path)?, LABEL_BYTES)?;
+    same_count(points_path, points, labels_path, labels)
+}
+
+/// A file's size in bytes, or an I/O error naming it.
+pub(crate) fn file_size(path: &Path) -> Result<u64> {
+    std::fs::metadata(path).map(|m| m.len()).map_err(|e| DataError::io("stat", path, e))
+}
+
+/// `points` when the points and labels files hold as many records each, else
+/// [`DataError::CountMismatch`] naming both files and both counts.
+pub(crate) fn same_count(
+    points_path: &Path,
+    points: u64,
+    labels_path: &Path,
+    labels: u64,
+) -> Result<u64> {
     if points != labels {
         return Err(DataError::CountMismatch {
             points_path: points_path.to_path_buf(),

@@ -496,19 +496,10 @@ pub fn read_pair(id: ScanId, points_path: &Path, labels_path: &Path) -> Result<S
 
 /// Checks a pair from file sizes alone; returns the number of points.
 pub fn check_pair(points_path: &Path, labels_path: &Path) -> Result<u64> {
-    let size =
-        |p: &Path| std::fs::metadata(p).map(|m| m.len()).map_err(|e| DataError::io("stat", p, e));
-    let points = super::kitti::record_count(points_path, size(points_path)?, POINT_BYTES)?;
-    let labels = size(labels_path)?;
-    if points != labels {
-        return Err(DataError::CountMismatch {
-            points_path: points_path.to_path_buf(),
-            points,
-            labels_path: labels_path.to_path_buf(),
-            labels,
-        });
-    }
-    Ok(points)
+    use super::kitti::{file_size, record_count, same_count};
+    let points = record_count(points_path, file_size(points_path)?, POINT_BYTES)?;
+    // One label byte per point.
+    same_count(points_path, points, labels_path, file_size(labels_path)?)
 }
 
 #[cfg(test)]
