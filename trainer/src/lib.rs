@@ -6,5 +6,6 @@
 //! sweeps. It is plain synchronous code, so that every part can be tested without a network.
 
 pub mod data;
+pub mod loss;
 pub mod model;
 pub mod sparse;

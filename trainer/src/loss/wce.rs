@@ -1,0 +1,147 @@
+//! Class-weighted cross-entropy, DGLSS's L_wce: weights ∝ 1 / (f_c + 1e-3) with f_c the voxel
+//! label frequency of class c in the training set, the ignore label excluded.
+//!
+//! The loss is the weighted mean `Σ_i w_{y_i} · (−log p_{i,y_i}) / Σ_i w_{y_i}` over voxels whose
+//! label is not ignore (PyTorch's `CrossEntropyLoss(weight=w, ignore_index=…)` with mean
+//! reduction), so only the ratios of the weights matter.
+
+use burn::tensor::activation::log_softmax;
+use burn::tensor::{Device, Int, Tensor, TensorData};
+
+use crate::data::{IGNORE, NUM_CLASSES};
+
+/// Added to every frequency so that an absent class gets a large, finite weight.
+pub const FREQUENCY_FLOOR: f64 = 1e-3;
+
+/// Voxel counts per class (index c − 1 for class c) of a training set.
+#[derive(Clone, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct ClassCounts(pub [u64; NUM_CLASSES]);
+
+impl ClassCounts {
+    /// Adds one label per voxel; ignore labels and labels above the class range are skipped.
+    pub fn add(&mut self, labels: &[u8]) {
+        for &l in labels {
+            if l != IGNORE && usize::from(l) <= NUM_CLASSES {
+                self.0[usize::from(l) - 1] += 1;
+            }
+        }
+    }
+
+    /// The DGLSS weights `1 / (f_c + 1e-3)`, normalised to mean 1 (only ratios matter).
+    pub fn weights(&self) -> [f64; NUM_CLASSES] {
+        let total: u64 = self.0.iter().sum();
+        let mut w = [0.0; NUM_CLASSES];
+        for (wc, &n) in w.iter_mut().zip(&self.0) {
+            let f = if total == 0 { 0.0 } else { n as f64 / total as f64 };
+            *wc = 1.0 / (f + FREQUENCY_FLOOR);
+        }
+        let mean = w.iter().sum::<f64>() / NUM_CLASSES as f64;
+        w.map(|x| x / mean)
+    }
+}
+
+/// Per-voxel targets and per-voxel weights for [`weighted_cross_entropy`]: the target column
+/// (`label − 1`, 0 for ignored voxels) and the class weight (0 for ignored voxels).
+pub fn targets_and_weights(
+    labels: &[u8],
+    class_weights: &[f64; NUM_CLASSES],
+    device: &Device,
+) -> (Tensor<1, Int>, Tensor<1>) {
+    let n = labels.len();
+    let mut cols = Vec::with_capacity(n);
+    let mut w = Vec::with_capacity(n);
+    for &l in labels {
+        let valid = l != IGNORE && usize::from(l) <= NUM_CLASSES;
+        cols.push(if valid { i64::from(l) - 1 } else { 0 });
+        w.push(if valid { class_weights[usize::from(l) - 1] as f32 } else { 0.0 });
+    }
+    (
+        Tensor::from_data(TensorData::new(cols, [n]), device),
+        Tensor::from_data(TensorData::new(w, [n]), device),
+    )
+}
+
+/// L_wce over `logits` `[N, classes]` with per-voxel `labels` (common labels, ignore = 0).
+/// Returns a `[1]` tensor; 0 when every voxel is ignored.
+///
+/// # Shapes
+/// - `logits`: `[N, NUM_CLASSES]`
+/// - output: `[1]`
+pub fn weighted_cross_entropy(
+    logits: Tensor<2>,
+    labels: &[u8],
+    class_weights: &[f64; NUM_CLASSES],
+) -> Tensor<1> {
+    let device = logits.device();
+    let n = labels.len();
+    let (cols, w) = targets_and_weights(labels, class_weights, &device);
+    let nll = -log_softmax(logits, 1).gather(1, cols.reshape([n, 1])).reshape([n]);
+    let total_weight = w.clone().sum();
+    // An all-ignored batch contributes nothing (and no NaN): divide by max(Σw, tiny).
+    (nll * w).sum() / total_weight.clamp_min(1e-12)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn value(t: Tensor<1>) -> f64 {
+        f64::from(t.into_scalar::<f32>())
+    }
+
+    #[test]
+    fn weights_follow_inverse_frequency_and_only_ratios_matter() {
+        let mut c = ClassCounts::default();
+        // 3 voxels of class 1, 1 of class 2, ignore and out-of-range labels skipped.
+        c.add(&[1, 1, 1, 2, 0, 11, 200]);
+        assert_eq!(c.0[..3], [3, 1, 0]);
+        let w = c.weights();
+        let raw = [1.0 / (0.75 + 1e-3), 1.0 / (0.25 + 1e-3), 1.0 / 1e-3];
+        assert!((w[0] / w[1] - raw[0] / raw[1]).abs() < 1e-12);
+        assert!((w[2] / w[0] - raw[2] / raw[0]).abs() < 1e-9);
+        assert!((w.iter().sum::<f64>() - NUM_CLASSES as f64).abs() < 1e-9);
+    }
+
+    #[test]
+    fn matches_a_hand_computed_weighted_mean() {
+        let device = Device::flex();
+        // Two classes shown, logits over 10 columns: voxel 0 class 1, voxel 1 class 3, voxel 2
+        // ignored (its huge logit must not matter).
+        let mut rows = vec![0.0f32; 30];
+        rows[0] = 2.0; // voxel 0: column 0 high
+        rows[10 + 2] = -1.0; // voxel 1: its true column low
+        rows[20 + 5] = 50.0;
+        let logits = Tensor::<2>::from_data(TensorData::new(rows, [3, 10]), &device);
+        let mut w = [1.0; NUM_CLASSES];
+        w[0] = 2.0;
+        w[2] = 0.5;
+        let got = value(weighted_cross_entropy(logits, &[1, 3, IGNORE], &w));
+        let nll0 = -(2f64.exp() / (2f64.exp() + 9.0)).ln();
+        let nll1 = -((-1f64).exp() / ((-1f64).exp() + 9.0)).ln();
+        let want = (2.0 * nll0 + 0.5 * nll1) / 2.5;
+        assert!((got - want).abs() < 1e-5, "{got} vs {want}");
+    }
+
+    #[test]
+    fn all_ignored_gives_zero_not_nan() {
+        let device = Device::flex();
+        let logits = Tensor::<2>::ones([2, 10], &device);
+        let got = value(weighted_cross_entropy(logits, &[IGNORE, IGNORE], &[1.0; NUM_CLASSES]));
+        assert_eq!(got, 0.0);
+    }
+
+    #[test]
+    fn gradient_flows_only_from_labelled_voxels() {
+        let device = Device::flex().autodiff();
+        let logits = Tensor::<2>::zeros([2, 10], &device).require_grad();
+        let loss = weighted_cross_entropy(logits.clone(), &[4, IGNORE], &[1.0; NUM_CLASSES]);
+        let grads = loss.backward();
+        let g = logits.grad(&grads).expect("grad").into_data().try_to_vec::<f32>().expect("f32");
+        // Uniform softmax: dL/dz = p − onehot = 0.1 − [c = 3] on the labelled row, 0 elsewhere.
+        for (j, &v) in g[..10].iter().enumerate() {
+            let want = if j == 3 { -0.9 } else { 0.1 };
+            assert!((f64::from(v) - want).abs() < 1e-6, "col {j}: {v}");
+        }
+        assert!(g[10..].iter().all(|&v| v == 0.0));
+    }
+}
