@@ -7,5 +7,7 @@
 
 pub mod data;
 pub mod loss;
+pub mod method;
 pub mod model;
 pub mod sparse;
+pub mod train;

@@ -111,6 +111,10 @@ impl SparseBatchNorm {
             .add(r.variance.detach().mul_scalar(m * unbiased));
         self.running_mean.update(mean.detach());
         self.running_var.update(var.detach());
+        // burn keeps an update pending until the next `value_sync`; commit it now, so records
+        // (checkpoints) and evaluation read the statistics of every batch seen so far.
+        self.running_mean.value_sync();
+        self.running_var.value_sync();
         r.output
     }
 }

@@ -1,0 +1,205 @@
+//! The training loop: batches from the loader thread, forward, the recipe's loss, backward, an
+//! optimiser step at the scheduled rate; a progress event per step, a checkpoint every
+//! `checkpoint_every` steps and at the end, the cancel flag checked before every step.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+
+use burn::optim::{GradientsParams, ModuleOptimizer};
+use burn::tensor::{Bytes, Device};
+
+use super::checkpoint::{Checkpoint, load_network, network_bytes};
+use super::error::TrainError;
+use super::network::Network;
+use super::plan::TrainPlan;
+use super::source::Source;
+use crate::data::batch::{Loader, LoaderConfig};
+use crate::data::noise::noisy_labels;
+use crate::data::voxel::voxelize;
+use crate::loss::wce::ClassCounts;
+use crate::method::Objective;
+
+/// Scans whose voxel labels give the class frequencies: an evenly spaced sample of the training
+/// split, enough for stable ratios without a pass over 19k scans.
+pub const CLASS_COUNT_SCANS: usize = 64;
+/// Batches the loader builds ahead of the step being trained.
+const PREFETCH: usize = 2;
+
+/// What one step did.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StepReport {
+    /// Steps done, this one included.
+    pub step: u64,
+    /// Steps of the run.
+    pub total: u64,
+    /// The weighted total loss.
+    pub loss: f64,
+    /// Each loss term before weighting.
+    pub terms: Vec<(String, f64)>,
+    /// The learning rate used.
+    pub lr: f64,
+    /// Scans per second of this step (loading overlapped, so it is the training rate).
+    pub scans_per_s: f64,
+    /// Voxels of the weak batch.
+    pub voxels: usize,
+}
+
+/// What the loop tells its caller.
+#[derive(Debug)]
+pub enum TrainEvent<'a> {
+    /// Training starts (or resumes) at `step` of `total`.
+    Started {
+        /// First step to run.
+        step: u64,
+        /// Steps of the run.
+        total: u64,
+    },
+    /// A step finished.
+    Step(StepReport),
+    /// A checkpoint was taken (periodic, on cancel, or final).
+    Checkpoint(&'a Checkpoint),
+}
+
+/// How training ended.
+#[derive(Debug)]
+pub struct TrainOutcome {
+    /// The last checkpoint (the final one unless cancelled).
+    pub checkpoint: Checkpoint,
+    /// True when the cancel flag stopped training early.
+    pub cancelled: bool,
+}
+
+/// The voxel label counts of the (noisy) training labels over an evenly spaced sample.
+pub fn class_counts(plan: &TrainPlan, source: &Source) -> Result<ClassCounts, TrainError> {
+    let n = source.len();
+    let take = n.min(CLASS_COUNT_SCANS);
+    let mut counts = ClassCounts::default();
+    for k in 0..take {
+        let scan = source.read(k * n / take)?;
+        let labels = noisy_labels(&plan.batch.noise, scan.id.key(), &scan.labels);
+        let v = voxelize(&scan.points, &labels, &plan.batch.voxel)?;
+        counts.add(&v.labels);
+    }
+    Ok(counts)
+}
+
+/// Trains `plan` on `source` from scratch or from `resume`, on `device` (made differentiable
+/// here). Stops early, with a checkpoint, when `cancel` is set.
+pub fn train(
+    plan: &TrainPlan,
+    source: Arc<Source>,
+    resume: Option<&Checkpoint>,
+    device: &Device,
+    cancel: &AtomicBool,
+    on_event: &mut dyn FnMut(TrainEvent<'_>),
+) -> Result<TrainOutcome, TrainError> {
+    let device = device.clone().autodiff();
+    let total = plan.spec.steps;
+    let fresh = Network::init(&plan.model, &device)?;
+    let mut optim = plan.optimizer();
+    let (mut net, start, counts, mut objective) = match resume {
+        Some(ck) => {
+            if ck.spec != plan.spec {
+                return Err(TrainError::Checkpoint(
+                    "the checkpoint belongs to another run (its spec differs)".into(),
+                ));
+            }
+            if ck.step > total {
+                return Err(TrainError::Checkpoint(format!(
+                    "the checkpoint is at step {}, past the run's {total} steps",
+                    ck.step
+                )));
+            }
+            let net = load_network(fresh, &ck.model)?;
+            optim = optim
+                .from_bytes(Bytes::from_bytes_vec(ck.optimizer.clone()))
+                .map_err(|e| TrainError::Checkpoint(format!("optimizer record: {e}")))?;
+            let mut objective = Objective::new(plan, &ck.class_counts)?;
+            objective.load_state(&ck.method)?;
+            (net, ck.step, ck.class_counts.clone(), objective)
+        }
+        None => {
+            let counts = class_counts(plan, &source)?;
+            let objective = Objective::new(plan, &counts)?;
+            (fresh, 0, counts, objective)
+        }
+    };
+    on_event(TrainEvent::Started { step: start, total });
+    let snapshot = |net: &Network, optim: &ModuleOptimizer, objective: &Objective, step: u64| {
+        Ok::<_, TrainError>(Checkpoint {
+            step,
+            spec: plan.spec.clone(),
+            class_counts: counts.clone(),
+            model: network_bytes(net)?,
+            optimizer: optim
+                .into_bytes()
+                .map_err(|e| TrainError::Checkpoint(format!("optimizer record: {e}")))?
+                .to_vec(),
+            method: objective.state(),
+        })
+    };
+    if start == total {
+        let checkpoint = snapshot(&net, &optim, &objective, start)?;
+        return Ok(TrainOutcome { checkpoint, cancelled: false });
+    }
+    let loader_source = Arc::clone(&source);
+    let mut loader = Loader::spawn(
+        LoaderConfig {
+            batch: plan.batch.clone(),
+            num_scans: source.len(),
+            batches: start..total,
+            prefetch: PREFETCH,
+        },
+        move |i| loader_source.read(i),
+    )?;
+    let mut saved_at = start;
+    for step in start..total {
+        if cancel.load(Ordering::Relaxed) {
+            let checkpoint = snapshot(&net, &optim, &objective, step)?;
+            if saved_at != step {
+                on_event(TrainEvent::Checkpoint(&checkpoint));
+            }
+            return Ok(TrainOutcome { checkpoint, cancelled: true });
+        }
+        let batch = loader.next().ok_or_else(|| {
+            TrainError::config("data", format!("the loader ended before step {step}"))
+        })??;
+        let began = Instant::now();
+        let terms = objective.losses(&net, &batch, &device)?;
+        let mut values = Vec::with_capacity(terms.parts.len());
+        for (name, t) in &terms.parts {
+            let v = f64::from(t.clone().into_scalar::<f32>());
+            if !v.is_finite() {
+                return Err(TrainError::Diverged { step, term: name.to_string(), value: v });
+            }
+            values.push((name.to_string(), v));
+        }
+        let loss = f64::from(terms.total.clone().into_scalar::<f32>());
+        if !loss.is_finite() {
+            return Err(TrainError::Diverged { step, term: "total".into(), value: loss });
+        }
+        let lr = plan.lr(step);
+        let grads = GradientsParams::from_grads(terms.total.backward(), &net);
+        net = optim.step(lr, net, grads);
+        let secs = began.elapsed().as_secs_f64().max(1e-9);
+        on_event(TrainEvent::Step(StepReport {
+            step: step + 1,
+            total,
+            loss,
+            terms: values,
+            lr,
+            scans_per_s: batch.scans.len() as f64 / secs,
+            voxels: batch.weak.coords.len(),
+        }));
+        let done = step + 1;
+        if done % plan.spec.checkpoint_every == 0 && done < total {
+            let checkpoint = snapshot(&net, &optim, &objective, done)?;
+            on_event(TrainEvent::Checkpoint(&checkpoint));
+            saved_at = done;
+        }
+    }
+    let checkpoint = snapshot(&net, &optim, &objective, total)?;
+    on_event(TrainEvent::Checkpoint(&checkpoint));
+    Ok(TrainOutcome { checkpoint, cancelled: false })
+}
