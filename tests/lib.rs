@@ -32,3 +32,31 @@ where
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
 }
+
+/// Polls `attempt` every 50 ms until it yields a value; `None` once `limit` has passed. The
+/// blocking twin of [`eventually`], for tests that drive processes.
+pub fn wait_until<T>(limit: Duration, mut attempt: impl FnMut() -> Option<T>) -> Option<T> {
+    let start = Instant::now();
+    loop {
+        if let Some(value) = attempt() {
+            return Some(value);
+        }
+        if start.elapsed() >= limit {
+            return None;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// The `sweep` binary cargo built beside the test executable (`target/<profile>/sweep`).
+pub fn sweep_binary() -> PathBuf {
+    let exe = std::env::current_exe().expect("the test knows its own path");
+    let dir = exe.parent().and_then(|deps| deps.parent()).expect("target/<profile>/deps/<test>");
+    let bin = dir.join(format!("sweep{}", std::env::consts::EXE_SUFFIX));
+    assert!(
+        bin.is_file(),
+        "{} is missing: build it first (`cargo test --workspace` builds it)",
+        bin.display()
+    );
+    bin
+}

@@ -2,4 +2,8 @@
 //! ([`spec`]). The scheduler, the store and the reports build on it; the `sweep` binary's
 //! command line lives beside this library in `src/cli`.
 
+pub mod artifacts;
+pub mod scheduler;
 pub mod spec;
+pub mod store;
+pub mod serve;

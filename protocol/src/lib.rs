@@ -14,7 +14,9 @@ pub mod bus;
 pub mod codec;
 pub mod keys;
 pub mod message;
+pub mod peer;
 pub mod run;
+pub mod transfer;
 
 pub use bus::{Bus, BusConfig, BusError, Liveness, Mode};
 pub use codec::{DecodeError, MAX_MESSAGE_BYTES, PROTOCOL_VERSION, decode, encode};

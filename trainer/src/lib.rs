@@ -6,8 +6,10 @@
 //! sweeps. It is plain synchronous code, so that every part can be tested without a network.
 
 pub mod data;
+pub mod device;
 pub mod loss;
 pub mod method;
 pub mod model;
+pub mod peer;
 pub mod sparse;
 pub mod train;

@@ -6,6 +6,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 mod data_cmds;
+mod run_cmds;
 mod spec_cmds;
 
 /// Train and evaluate the DGLSS-NL benchmark's sweeps: domain generalisation of LiDAR semantic
@@ -30,16 +31,32 @@ enum Command {
     /// Work with LiDAR data: generate synthetic domains, render scans.
     #[command(subcommand)]
     Data(data_cmds::DataCommand),
+    /// Train and evaluate every run of a sweep (local peers unless --no-local-peers).
+    Run(run_cmds::RunArgs),
+    /// Serve a coordinator as a trainer or evaluator peer (on cluster nodes).
+    Peer(run_cmds::PeerArgs),
+    /// Show where a sweep stands, from its store.
+    Status(run_cmds::StatusArgs),
 }
 
 /// Parses the command line, runs the subcommand and turns its outcome into an exit code.
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
-    init_logging(cli.verbose);
+    let verbose = cli.verbose;
     let outcome = match cli.command {
-        Command::Validate(args) => spec_cmds::validate(&args),
-        Command::Expand(args) => spec_cmds::expand(&args),
-        Command::Data(command) => data_cmds::run(command),
+        // These set up their own logging (the coordinator's goes to its run directory too).
+        Command::Run(args) => run_cmds::run(args, verbose),
+        Command::Peer(args) => run_cmds::peer(args, verbose),
+        command => {
+            init_logging(verbose, None);
+            match command {
+                Command::Validate(args) => spec_cmds::validate(&args),
+                Command::Expand(args) => spec_cmds::expand(&args),
+                Command::Data(command) => data_cmds::run(command),
+                Command::Status(args) => run_cmds::status(args),
+                Command::Run(_) | Command::Peer(_) => unreachable!("handled above"),
+            }
+        }
     };
     match outcome {
         Ok(code) => code,
@@ -50,13 +67,37 @@ pub fn main() -> ExitCode {
     }
 }
 
-fn init_logging(verbose: u8) {
+/// Logs to stderr (warnings by default, `-v` for debug, `RUST_LOG` to choose), and, when `file`
+/// is given, everything from info up to that file as well.
+fn init_logging(verbose: u8, file: Option<&std::path::Path>) {
+    use tracing_subscriber::prelude::*;
+    use tracing_subscriber::{EnvFilter, fmt};
+    // Zenoh warns about routine things (e.g. a peer starting before anything answers it).
     let default = match verbose {
-        0 => "warn",
-        1 => "debug",
+        0 => "warn,zenoh=error",
+        1 => "debug,zenoh=warn",
         _ => "trace",
     };
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default));
-    tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).init();
+    let stderr_filter =
+        EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new(default));
+    use std::io::IsTerminal;
+    let stderr = fmt::layer()
+        .with_ansi(std::io::stderr().is_terminal())
+        .with_writer(std::io::stderr)
+        .with_filter(stderr_filter);
+    let file_layer = file.and_then(|path| {
+        match std::fs::OpenOptions::new().create(true).append(true).open(path) {
+            Ok(f) => Some(
+                fmt::layer()
+                    .with_ansi(false)
+                    .with_writer(std::sync::Mutex::new(f))
+                    .with_filter(EnvFilter::new("info")),
+            ),
+            Err(e) => {
+                eprintln!("warning: cannot open the log file {}: {e}", path.display());
+                None
+            }
+        }
+    });
+    tracing_subscriber::registry().with(stderr).with(file_layer).init();
 }

@@ -1,0 +1,728 @@
+//! Scripted scenarios for the scheduler, toyDB-style, plus unit and randomised tests.
+//!
+//! A script (`scripts/*.txt`) starts with header lines `! sweep ...` and `! config ...`, then
+//! commands `> <now_ms> <command> <args>`, each followed by the actions it must produce, one per
+//! line (log lines are left out). Lines starting with `#` are comments. Every step's actions are also applied to
+//! a real [`Store`] in a temporary folder, `restart` rebuilds the scheduler from that store, and
+//! every script ends with the store's integrity check.
+//!
+//! Commands: `hello PEER trainer|evaluator [slots=N] [datasets=a,b]`, `ask PEER [as=ROLE]`,
+//! `progress W#N`, `alive W#N`, `gone W#N`, `ckpt W#N step=S`, `finish W#N step=S`,
+//! `fail W#N KIND`, `result W#N [scans=N] [classes=C] [target=T]`, `peer-gone PEER`, `tick`,
+//! `restart`, `counts`. A work `W` is `r<index>` (training) or `r<index>/t<target>`.
+
+use std::collections::HashMap;
+use std::fmt::Write as _;
+
+use protocol::run::RealDataset;
+use protocol::{
+    Attempt, CheckpointRef, ConfusionMatrix, Device, EvalResult, Failure, FailureKind, Id, Message,
+    PeerHello, Progress, RefusalKind, Role, RunFailed, RunFinished, Sha256, Work, WorkRequest,
+};
+use sha2::Digest as _;
+use uuid::Uuid;
+
+use super::*;
+use crate::spec::{self, Run};
+use crate::store::Store;
+use crate::store::tests::TempDir;
+
+/// The sweep a script runs: smoke profile, synthetic or real domains, `seeds` runs.
+fn sweep_runs(source: &str, targets: &str, seeds: u64) -> Vec<Run> {
+    let text = format!(
+        "name: script\nprofile: smoke\nsource: {source}\ntargets: [{targets}]\nseeds: {seeds}\n"
+    );
+    let sweep = spec::parse(&text).unwrap_or_else(|d| panic!("bad script sweep {text}: {d:?}"));
+    sweep.runs().collect()
+}
+
+fn peer_id(name: &str) -> Id {
+    Id::from(Uuid::new_v5(&Uuid::NAMESPACE_OID, name.as_bytes()))
+}
+
+/// The checkpoint a script means by `step=S` of run `run`: a hash of both.
+fn checkpoint(run: Id, step: u64) -> CheckpointRef {
+    let digest = sha2::Sha256::digest(format!("{run}/{step}").as_bytes());
+    CheckpointRef { hash: Sha256(digest.into()), step, size: 1000 + step }
+}
+
+fn dataset(name: &str) -> RealDataset {
+    RealDataset::ALL[RealDataset::NAMES.iter().position(|n| *n == name).expect("dataset name")]
+}
+
+fn failure_kind(name: &str) -> FailureKind {
+    let all = [
+        FailureKind::InvalidConfig,
+        FailureKind::Data,
+        FailureKind::Diverged,
+        FailureKind::Checkpoint,
+        FailureKind::Interrupted,
+        FailureKind::Internal,
+    ];
+    all.into_iter()
+        .find(|k| AttemptOutcome::Failed(*k).name() == format!("failed/{name}"))
+        .unwrap_or_else(|| panic!("unknown failure kind {name}"))
+}
+
+fn refusal_name(kind: RefusalKind) -> &'static str {
+    match kind {
+        RefusalKind::StaleAttempt => "stale-attempt",
+        RefusalKind::Unknown => "unknown",
+        RefusalKind::Invalid => "invalid",
+        RefusalKind::NotAllowed => "not-allowed",
+    }
+}
+
+/// A scheduler under a script, its store and the names that make actions readable.
+struct Harness {
+    config: Config,
+    runs: Vec<Run>,
+    sched: Scheduler,
+    store: Store,
+    dir: TempDir,
+    names: HashMap<Id, String>,
+    hashes: HashMap<Sha256, u64>,
+}
+
+impl Harness {
+    fn new(config: Config, runs: Vec<Run>) -> Harness {
+        let dir = TempDir::new("scheduler");
+        let mut store = Store::open(dir.path()).unwrap();
+        store.register(&config.sweep, &runs).unwrap();
+        let mut names = HashMap::new();
+        for run in &runs {
+            let id = Id::from(run.id);
+            names.insert(id, format!("r{}", run.index));
+            for t in 0..run.spec.targets.len() as u32 {
+                names.insert(eval_task_id(id, t), format!("r{}/t{t}", run.index));
+            }
+        }
+        let sched = Scheduler::new(config.clone(), runs.clone());
+        Harness { config, runs, sched, store, dir, names, hashes: HashMap::new() }
+    }
+
+    fn run_id(&self, index: u64) -> Id {
+        let run = self.runs.iter().find(|r| r.index == index).expect("no such run index");
+        Id::from(run.id)
+    }
+
+    /// `r3#2` or `r3/t1#2`.
+    fn attempt(&self, text: &str) -> Attempt {
+        let (work, number) = text.split_once('#').expect("work#number");
+        let number = number.parse().expect("attempt number");
+        let (run, target) = match work.split_once("/t") {
+            Some((run, t)) => (run, Some(t.parse::<u32>().expect("target"))),
+            None => (work, None),
+        };
+        let run = self.run_id(run.trim_start_matches('r').parse().expect("run index"));
+        let work = target.map_or(run, |t| eval_task_id(run, t));
+        Attempt { work, number }
+    }
+
+    fn name(&self, id: Id) -> String {
+        self.names.get(&id).cloned().unwrap_or_else(|| id.short())
+    }
+
+    fn step(&mut self, now: u64, event: Event) -> Vec<String> {
+        let actions = self.sched.step(now, event);
+        self.store.apply(now, &actions).unwrap();
+        actions.iter().filter_map(|a| self.render(a)).collect()
+    }
+
+    fn render(&self, action: &Action) -> Option<String> {
+        let step = |c: &CheckpointRef| {
+            let step = self.hashes.get(&c.hash).copied();
+            step.map_or_else(|| format!("{:?}", c.hash), |s| format!("step{s}"))
+        };
+        Some(match action {
+            Action::Log { .. } => return None,
+            Action::SweepDone => "sweep done".into(),
+            Action::Reply(message) => match message {
+                Message::Welcome(w) => format!("reply welcome lease={}", w.lease_ms),
+                Message::Ack => "reply ack".into(),
+                Message::Refusal(r) => format!("reply refused {}", refusal_name(r.kind)),
+                Message::Work(Work::Idle { retry_after_ms }) => {
+                    format!("reply idle {retry_after_ms}")
+                }
+                Message::Work(Work::Finished) => "reply finished".into(),
+                Message::Work(Work::Train(a)) => format!(
+                    "reply train {} #{} resume={}",
+                    self.name(a.attempt.work),
+                    a.attempt.number,
+                    a.resume.as_ref().map_or("-".into(), step)
+                ),
+                Message::Work(Work::Evaluate(t)) => format!(
+                    "reply eval {} #{} {} ckpt={}",
+                    self.name(t.attempt.work),
+                    t.attempt.number,
+                    t.target.name(),
+                    step(&t.checkpoint)
+                ),
+                other => format!("reply {}", other.kind()),
+            },
+            Action::Persist(record) => match record {
+                Record::RunState { run, status, .. } => {
+                    format!("persist {} -> {}", self.name(*run), status.name())
+                }
+                Record::AttemptStarted { attempt, peer, .. } => format!(
+                    "persist start {} #{} on {}",
+                    self.name(attempt.work),
+                    attempt.number,
+                    self.peer_name(*peer)
+                ),
+                Record::AttemptEnded { attempt, outcome, .. } => format!(
+                    "persist end {} #{} {}",
+                    self.name(attempt.work),
+                    attempt.number,
+                    outcome.name()
+                ),
+                Record::Checkpoint(c) => {
+                    format!("persist checkpoint {} {}", self.name(c.run), step(&c.checkpoint))
+                }
+                Record::Trained { run, checkpoint } => {
+                    format!("persist trained {} {}", self.name(*run), step(checkpoint))
+                }
+                Record::Metric(m) => format!(
+                    "persist metric {}/t{} scans={}",
+                    self.name(m.run),
+                    m.target_index,
+                    m.scans
+                ),
+            },
+        })
+    }
+
+    fn peer_name(&self, id: Id) -> String {
+        ["a", "b", "c", "d", "e", "e1", "e2", "t1", "t2"]
+            .into_iter()
+            .find(|n| peer_id(n) == id)
+            .map_or_else(|| id.short(), str::to_string)
+    }
+
+    fn counts(&self) -> String {
+        let c = self.sched.counts();
+        format!(
+            "counts pending={} training={} trained={} evaluating={} done={} failed={}",
+            c.pending, c.training, c.trained, c.evaluating, c.done, c.failed
+        )
+    }
+
+    /// Runs one command line; returns the rendered actions.
+    fn command(&mut self, line: &str) -> Vec<String> {
+        let mut words = line.split_whitespace();
+        let now: u64 = words.next().and_then(|w| w.parse().ok()).expect("> <now_ms> <command>");
+        let command = words.next().expect("a command");
+        let args: Vec<&str> = words.collect();
+        let opt = |key: &str| {
+            args.iter().find_map(|a| a.strip_prefix(key).and_then(|v| v.strip_prefix('=')))
+        };
+        let role = |name: &str| match name {
+            "trainer" => Role::Trainer,
+            "evaluator" => Role::Evaluator,
+            other => panic!("unknown role {other}"),
+        };
+        let event = match command {
+            "hello" => Event::Hello(PeerHello {
+                peer: peer_id(args[0]),
+                role: role(args[1]),
+                device: Device::Cpu,
+                cores: 2,
+                slots: opt("slots").map_or(1, |s| s.parse().expect("slots")),
+                datasets: opt("datasets")
+                    .map(|d| d.split(',').map(dataset).collect())
+                    .unwrap_or_default(),
+                software: "script".into(),
+            }),
+            "ask" => {
+                let as_role = opt("as").map(role);
+                let peer = peer_id(args[0]);
+                let role = as_role.unwrap_or_else(|| {
+                    if args[0].starts_with('e') { Role::Evaluator } else { Role::Trainer }
+                });
+                Event::WorkRequest(WorkRequest { peer, role })
+            }
+            "progress" => Event::Progress(Progress {
+                attempt: self.attempt(args[0]),
+                done: 1,
+                total: 20,
+                losses: Vec::new(),
+                lr: 0.01,
+                scans_per_s: 1.0,
+            }),
+            "alive" => Event::AttemptAlive(self.attempt(args[0])),
+            "gone" => Event::AttemptGone(self.attempt(args[0])),
+            "ckpt" | "finish" => {
+                let attempt = self.attempt(args[0]);
+                let run = self
+                    .names
+                    .iter()
+                    .find(|(_, n)| Some(n.as_str()) == args[0].split(['#', '/']).next());
+                let run = *run.expect("run of the attempt").0;
+                let step: u64 = opt("step").expect("step=").parse().expect("step");
+                let checkpoint = checkpoint(run, step);
+                self.hashes.insert(checkpoint.hash, step);
+                if command == "ckpt" {
+                    Event::CheckpointStored { attempt, checkpoint, path: format!("ckpt/{step}") }
+                } else {
+                    Event::RunFinished(RunFinished { attempt, checkpoint })
+                }
+            }
+            "fail" => Event::RunFailed(RunFailed {
+                attempt: self.attempt(args[0]),
+                failure: Failure { kind: failure_kind(args[1]), text: "script".into() },
+            }),
+            "result" => {
+                let attempt = self.attempt(args[0]);
+                let (run, target) = args[0]
+                    .split('#')
+                    .next()
+                    .and_then(|w| w.split_once("/t"))
+                    .expect("r<i>/t<j>#n");
+                let run = self.run_id(run.trim_start_matches('r').parse().expect("run"));
+                let target = opt("target").unwrap_or(target).parse().expect("target");
+                let classes: u16 = opt("classes").map_or(10, |c| c.parse().expect("classes"));
+                // A diagonal-heavy matrix whose counts depend on the target, so scores differ.
+                let n = usize::from(classes.max(1));
+                let counts = (0..n * n)
+                    .map(|i| if i / n == i % n { 100 + u64::from(target) } else { 1 })
+                    .collect();
+                Event::EvalResult(EvalResult {
+                    attempt,
+                    run,
+                    target_index: target,
+                    confusion: ConfusionMatrix { classes, counts },
+                    scans: opt("scans").map_or(4, |s| s.parse().expect("scans")),
+                })
+            }
+            "peer-gone" => Event::PeerGone(peer_id(args[0])),
+            "tick" => Event::Tick,
+            "counts" => return vec![self.counts()],
+            "restart" => {
+                // A new process: a new connection to the same file, nothing kept in memory.
+                let dir = self.dir.path().to_owned();
+                self.store = Store::open(&dir).unwrap();
+                let snapshot = self.store.load().unwrap();
+                self.sched =
+                    Scheduler::restore(self.config.clone(), self.runs.clone(), snapshot).unwrap();
+                return vec![self.counts()];
+            }
+            other => panic!("unknown command {other}"),
+        };
+        self.step(now, event)
+    }
+}
+
+/// Parses `! config lease=.. max-failures=.. backoff=.. backoff-max=.. idle=..`.
+fn config_of(line: &str) -> Config {
+    let mut config = Config::new("script", Id(*Uuid::from_u128(7).as_bytes()));
+    for word in line.split_whitespace() {
+        let Some((key, value)) = word.split_once('=') else { continue };
+        let value: u64 = value.parse().expect("config value");
+        match key {
+            "lease" => config.lease_ms = value,
+            "max-failures" => config.max_failures = value as u32,
+            "backoff" => config.backoff_ms = value,
+            "backoff-max" => config.backoff_max_ms = value,
+            "idle" => config.idle_retry_ms = value,
+            other => panic!("unknown config key {other}"),
+        }
+    }
+    config
+}
+
+/// Runs a script and compares its transcript with the expected one.
+fn check(script: &str) {
+    let mut config = config_of("");
+    let mut sweep = ("synthetic-kitti".to_string(), "synthetic-kitti".to_string(), 1);
+    let mut expected = String::new();
+    let mut commands = Vec::new();
+    for raw in script.lines() {
+        // Only whole lines are comments: `#` also marks attempt numbers (`r0#1`, `r0 #1`).
+        let line = if raw.trim_start().starts_with('#') { "" } else { raw };
+        let line = line.trim();
+        if line.is_empty() {
+            continue;
+        }
+        if let Some(header) = line.strip_prefix("! config") {
+            config = config_of(header);
+        } else if let Some(header) = line.strip_prefix("! sweep") {
+            for word in header.split_whitespace() {
+                match word.split_once('=') {
+                    Some(("source", v)) => sweep.0 = v.to_string(),
+                    Some(("targets", v)) => sweep.1 = v.replace(',', ", "),
+                    Some(("seeds", v)) => sweep.2 = v.parse().expect("seeds"),
+                    _ => panic!("bad sweep header word {word}"),
+                }
+            }
+        } else if let Some(command) = line.strip_prefix('>') {
+            commands.push(command.trim().to_string());
+            let _ = writeln!(expected, "> {}", command.trim());
+        } else {
+            let _ = writeln!(expected, "{line}");
+        }
+    }
+    let runs = sweep_runs(&sweep.0, &sweep.1, sweep.2);
+    let mut harness = Harness::new(config, runs);
+    let mut actual = String::new();
+    for command in &commands {
+        let _ = writeln!(actual, "> {command}");
+        for line in harness.command(command) {
+            let _ = writeln!(actual, "{line}");
+        }
+    }
+    if actual != expected {
+        let (n, (want, got)) = expected
+            .lines()
+            .chain(std::iter::repeat("<end>"))
+            .zip(actual.lines().chain(std::iter::repeat("<end>")))
+            .enumerate()
+            .find(|(_, (a, b))| a != b)
+            .expect("transcripts differ somewhere");
+        panic!(
+            "transcript differs at line {}:\n  expected: {want}\n  actual:   {got}\n\nwhole actual transcript:\n{actual}",
+            n + 1
+        );
+    }
+    let problems = harness.store.integrity_check().unwrap();
+    assert!(problems.is_empty(), "store integrity: {problems:#?}");
+}
+
+#[test]
+fn script_peer_joins_dies_and_returns_late() {
+    check(include_str!("scripts/join_die_return.txt"));
+}
+
+#[test]
+fn script_two_peers_race_for_one_run() {
+    check(include_str!("scripts/race.txt"));
+}
+
+#[test]
+fn script_lease_expires_under_a_silent_peer() {
+    check(include_str!("scripts/lease.txt"));
+}
+
+#[test]
+fn script_retries_with_backoff_up_to_max_failures() {
+    check(include_str!("scripts/retries.txt"));
+}
+
+#[test]
+fn script_finished_run_never_runs_again() {
+    check(include_str!("scripts/finished.txt"));
+}
+
+#[test]
+fn script_evaluation_tasks_per_target() {
+    check(include_str!("scripts/eval.txt"));
+}
+
+#[test]
+fn script_capabilities_and_slots() {
+    check(include_str!("scripts/capabilities.txt"));
+}
+
+#[test]
+fn script_restart_rebuilds_from_the_store() {
+    check(include_str!("scripts/restart.txt"));
+}
+
+#[test]
+fn a_script_with_a_wrong_expectation_fails() {
+    let script = "> 0 hello a trainer\nreply welcome lease=30000\n> 1 ask a\nreply idle 1000\n";
+    let result = std::panic::catch_unwind(|| check(script));
+    let message = result.expect_err("the run was handed out, not idle");
+    let text = message.downcast_ref::<String>().cloned().unwrap_or_default();
+    assert!(text.contains("line 4"), "{text}");
+}
+
+#[test]
+fn backoff_doubles_and_caps() {
+    let mut config = config_of("backoff=100 backoff-max=450");
+    assert_eq!(
+        (1..=5).map(|f| config.backoff(f)).collect::<Vec<_>>(),
+        vec![100, 200, 400, 450, 450]
+    );
+    config.backoff_max_ms = u64::MAX;
+    assert_eq!(config.backoff(200), 100 << 40, "the exponent is capped, no overflow");
+}
+
+#[test]
+fn names_round_trip() {
+    for status in RunStatus::ALL {
+        assert_eq!(RunStatus::parse(status.name()), Some(*status));
+    }
+    let outcomes = [
+        AttemptOutcome::Finished,
+        AttemptOutcome::Lost,
+        AttemptOutcome::Expired,
+        AttemptOutcome::Cancelled,
+        AttemptOutcome::Abandoned,
+        AttemptOutcome::Failed(FailureKind::InvalidConfig),
+        AttemptOutcome::Failed(FailureKind::Data),
+        AttemptOutcome::Failed(FailureKind::Diverged),
+        AttemptOutcome::Failed(FailureKind::Checkpoint),
+        AttemptOutcome::Failed(FailureKind::Interrupted),
+        AttemptOutcome::Failed(FailureKind::Internal),
+    ];
+    let names: std::collections::HashSet<&str> = outcomes.iter().map(|o| o.name()).collect();
+    assert_eq!(names.len(), outcomes.len(), "every outcome has its own name");
+    for outcome in outcomes {
+        assert_eq!(AttemptOutcome::parse(outcome.name()), Some(outcome));
+    }
+    assert_eq!(AttemptOutcome::parse("running"), None);
+}
+
+#[test]
+fn eval_task_ids_are_stable_and_distinct() {
+    let run = Id(*Uuid::from_u128(0x1234).as_bytes());
+    let expected = Uuid::new_v5(&run.uuid(), b"eval/1");
+    assert_eq!(eval_task_id(run, 1).uuid(), expected);
+    assert_ne!(eval_task_id(run, 0), eval_task_id(run, 1));
+    assert_ne!(eval_task_id(run, 0), run);
+}
+
+#[test]
+fn restore_rejects_a_trained_run_without_checkpoint() {
+    let runs = sweep_runs("synthetic-kitti", "synthetic-kitti", 1);
+    let id = Id::from(runs[0].id);
+    let snapshot = Snapshot {
+        runs: vec![StoredRun { id, status: RunStatus::Evaluating, final_checkpoint: None }],
+        ..Snapshot::default()
+    };
+    let error = Scheduler::restore(config_of(""), runs.clone(), snapshot).unwrap_err();
+    assert!(matches!(error, RestoreError::MissingCheckpoint { run, .. } if run == id));
+    let snapshot = Snapshot {
+        runs: vec![StoredRun {
+            id,
+            status: RunStatus::Done,
+            final_checkpoint: Some(checkpoint(id, 20)),
+        }],
+        metrics: vec![StoredMetric {
+            run: id,
+            target_index: 1,
+            confusion: ConfusionMatrix { classes: 1, counts: vec![1] },
+            scans: 1,
+        }],
+        ..Snapshot::default()
+    };
+    let error = Scheduler::restore(config_of(""), runs, snapshot).unwrap_err();
+    assert!(error.to_string().contains("target 1, but it has 1 target(s)"), "{error}");
+}
+
+/// A SplitMix64 stream, so the randomised test needs no crate and repeats exactly.
+struct Rng(u64);
+
+impl Rng {
+    fn next(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        z ^ (z >> 31)
+    }
+
+    fn below(&mut self, n: usize) -> usize {
+        (self.next() % n as u64) as usize
+    }
+}
+
+/// Random peers doing random things, some of them stale or nonsense. After every step: no work
+/// is held by two attempts, no peer holds more than its slots, every assignment quotes a fresh
+/// attempt number, and work never starts again once done. At the end the store is consistent,
+/// and the same seed replays to the same actions.
+#[test]
+fn random_schedules_keep_the_invariants() {
+    let runs = sweep_runs("synthetic-kitti", "synthetic-kitti, synthetic-poss", 4);
+    let mut seen: HashMap<&'static str, usize> = HashMap::new();
+    for seed in 0..24u64 {
+        let first = random_schedule(seed, &runs);
+        let again = random_schedule(seed, &runs);
+        assert_eq!(first, again, "seed {seed} replays differently");
+        for action in &first {
+            let kind = match action {
+                Action::Reply(Message::Work(Work::Evaluate(_))) => "eval",
+                Action::Reply(Message::Refusal(r)) if r.kind == RefusalKind::StaleAttempt => {
+                    "stale"
+                }
+                Action::Persist(Record::RunState { status: RunStatus::Done, .. }) => "done",
+                Action::Persist(Record::RunState { status: RunStatus::Failed, .. }) => "failed",
+                Action::Persist(Record::AttemptEnded {
+                    outcome: AttemptOutcome::Expired, ..
+                }) => "expired",
+                _ => continue,
+            };
+            *seen.entry(kind).or_default() += 1;
+        }
+    }
+    // The random walk must reach the interesting states, or it proves nothing.
+    for kind in ["eval", "stale", "done", "failed", "expired"] {
+        assert!(seen.get(kind).is_some_and(|&n| n > 0), "no `{kind}` in any schedule: {seen:?}");
+    }
+}
+
+fn random_schedule(seed: u64, runs: &[Run]) -> Vec<Action> {
+    let mut config = config_of("lease=300 max-failures=3 backoff=20 backoff-max=80 idle=10");
+    config.sweep = "random".into();
+    let mut h = Harness::new(config, runs.to_vec());
+    let mut rng = Rng(seed);
+    let peers = ["t1", "t2", "e1", "e2"];
+    // Every attempt handed out so far, so the peers can quote old (stale) ones.
+    let mut handed: Vec<(Attempt, Option<(Id, u32)>)> = Vec::new();
+    let mut highest: HashMap<Id, u32> = HashMap::new();
+    let mut done_work: std::collections::HashSet<Id> = std::collections::HashSet::new();
+    let mut log = Vec::new();
+    let mut now = 0;
+    for _ in 0..160 {
+        now += rng.below(60) as u64;
+        let peer = peers[rng.below(peers.len())];
+        let asked = peer_id(peer);
+        // Mostly one of the latest attempts (live ones), sometimes any old one (stale).
+        let pick = |rng: &mut Rng| {
+            let n = handed.len();
+            (n > 0).then(|| {
+                if rng.below(4) > 0 {
+                    handed[n - 1 - rng.below(n.min(4))]
+                } else {
+                    handed[rng.below(n)]
+                }
+            })
+        };
+        let event = match rng.below(17) {
+            0 | 1 => Event::Hello(PeerHello {
+                peer: peer_id(peer),
+                role: if peer.starts_with('t') { Role::Trainer } else { Role::Evaluator },
+                device: Device::Cpu,
+                cores: 1,
+                slots: 1 + rng.below(2) as u32,
+                datasets: Vec::new(),
+                software: "random".into(),
+            }),
+            2..=5 => Event::WorkRequest(WorkRequest {
+                peer: peer_id(peer),
+                role: if peer.starts_with('t') { Role::Trainer } else { Role::Evaluator },
+            }),
+            6 | 7 => match pick(&mut rng) {
+                Some((attempt, _)) => Event::Progress(Progress {
+                    attempt,
+                    done: 1,
+                    total: 2,
+                    losses: Vec::new(),
+                    lr: 0.0,
+                    scans_per_s: 0.0,
+                }),
+                None => Event::Tick,
+            },
+            8 | 9 => match pick(&mut rng) {
+                Some((attempt, None)) => {
+                    let step = 10 * (1 + rng.below(2) as u64);
+                    Event::CheckpointStored {
+                        attempt,
+                        checkpoint: checkpoint(attempt.work, step),
+                        path: String::new(),
+                    }
+                }
+                _ => Event::Tick,
+            },
+            10..=12 => match pick(&mut rng) {
+                Some((attempt, None)) => Event::RunFinished(RunFinished {
+                    attempt,
+                    checkpoint: checkpoint(attempt.work, 10 * (1 + rng.below(2) as u64)),
+                }),
+                Some((attempt, Some((run, target)))) => Event::EvalResult(EvalResult {
+                    attempt,
+                    run,
+                    target_index: target,
+                    confusion: ConfusionMatrix { classes: 2, counts: vec![3, 1, 0, 5] },
+                    scans: 2,
+                }),
+                None => Event::Tick,
+            },
+            13 => match pick(&mut rng) {
+                Some((attempt, _)) => {
+                    let kinds =
+                        [FailureKind::Diverged, FailureKind::Interrupted, FailureKind::Data];
+                    Event::RunFailed(RunFailed {
+                        attempt,
+                        failure: Failure { kind: kinds[rng.below(3)], text: String::new() },
+                    })
+                }
+                None => Event::Tick,
+            },
+            14 => pick(&mut rng).map_or(Event::Tick, |(a, _)| Event::AttemptGone(a)),
+            15 => Event::PeerGone(peer_id(peer)),
+            _ => Event::Tick,
+        };
+        let actions = h.sched.step(now, event);
+        h.store.apply(now, &actions).unwrap();
+        for action in &actions {
+            match action {
+                Action::Reply(Message::Work(Work::Train(a))) => {
+                    let last = highest.entry(a.attempt.work).or_default();
+                    assert_eq!(
+                        a.attempt.number,
+                        *last + 1,
+                        "seed {seed}: attempt numbers grow by 1"
+                    );
+                    *last = a.attempt.number;
+                    assert!(
+                        !done_work.contains(&a.attempt.work),
+                        "seed {seed}: trained run handed out again"
+                    );
+                    handed.push((a.attempt, None));
+                }
+                Action::Reply(Message::Work(Work::Evaluate(t))) => {
+                    let last = highest.entry(t.attempt.work).or_default();
+                    assert_eq!(
+                        t.attempt.number,
+                        *last + 1,
+                        "seed {seed}: attempt numbers grow by 1"
+                    );
+                    *last = t.attempt.number;
+                    assert!(
+                        !done_work.contains(&t.attempt.work),
+                        "seed {seed}: scored task handed out again"
+                    );
+                    handed.push((t.attempt, Some((t.run, t.target_index))));
+                }
+                Action::Persist(Record::AttemptEnded {
+                    attempt,
+                    outcome: AttemptOutcome::Finished,
+                    ..
+                }) => {
+                    done_work.insert(attempt.work);
+                }
+                _ => {}
+            }
+        }
+        // Structural invariants of the state itself. A peer may say hello again with fewer
+        // slots than it holds; it just gets nothing new until it is under them.
+        let assigned = actions
+            .iter()
+            .any(|a| matches!(a, Action::Reply(Message::Work(Work::Train(_) | Work::Evaluate(_)))));
+        if assigned {
+            let peer = &h.sched.peers[&asked];
+            assert!(peer.held.len() <= peer.slots as usize, "seed {seed}: a peer over its slots");
+        }
+        let mut holders: HashMap<WorkRef, usize> = HashMap::new();
+        for peer in h.sched.peers.values() {
+            for r in &peer.held {
+                *holders.entry(*r).or_default() += 1;
+            }
+        }
+        assert!(holders.values().all(|&n| n == 1), "seed {seed}: work held twice");
+        for r in &h.sched.active {
+            let work = h.sched.runs[r.slot].work(r.target).unwrap();
+            assert!(work.active.is_some(), "seed {seed}: active set out of step");
+        }
+        log.extend(actions);
+    }
+    let problems = h.store.integrity_check().unwrap();
+    assert!(problems.is_empty(), "seed {seed}: {problems:#?}");
+    // Restoring from the store reproduces the terminal states.
+    let snapshot = h.store.load().unwrap();
+    let restored = Scheduler::restore(h.config.clone(), runs.to_vec(), snapshot).unwrap();
+    let (before, after) = (h.sched.counts(), restored.counts());
+    assert_eq!((before.done, before.failed), (after.done, after.failed), "seed {seed}");
+    log
+}

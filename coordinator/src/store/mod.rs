@@ -1,0 +1,741 @@
+//! The coordinator's store: one SQLite file in WAL mode, `<run dir>/sweep.db`, holding the runs
+//! of a sweep (id, index, label, canonical spec JSON, status), every attempt (work id, number,
+//! peer, outcome, start and end), the stored checkpoints, the scores (confusion matrix counts,
+//! scans) and an event log.
+//!
+//! The store applies the scheduler's [`Record`]s, one transaction per step ([`Store::apply`]),
+//! and hands them back as a [`Snapshot`] ([`Store::load`]) for [`crate::scheduler::Scheduler::
+//! restore`]. It makes no scheduling decision: what a stored status means after a restart is the
+//! scheduler's business. WAL mode lets `sweep status` read the file while the coordinator writes.
+//!
+//! A store belongs to one sweep: [`Store::register`] refuses the runs of another sweep, and
+//! accepts a sweep that only adds runs (the run id is the key, so a grid point is never stored
+//! twice).
+
+#[cfg(test)]
+pub(crate) mod tests;
+
+use std::collections::HashSet;
+use std::path::{Path, PathBuf};
+use std::str::FromStr;
+use std::time::Duration;
+
+use protocol::{Attempt, CheckpointRef, ConfusionMatrix, Id, Sha256};
+use rusqlite::{Connection, OptionalExtension, Transaction, params};
+
+use crate::scheduler::{
+    Action, AttemptOutcome, Record, RunStatus, Snapshot, StoredAttempt, StoredCheckpoint,
+    StoredMetric, StoredRun,
+};
+use crate::spec::Run;
+
+/// The store's file name inside a run folder.
+pub const FILE_NAME: &str = "sweep.db";
+
+/// The layout version this build reads and writes.
+pub const SCHEMA_VERSION: i64 = 1;
+
+/// An attempt's state column while it runs (otherwise its outcome's name).
+const RUNNING: &str = "running";
+
+const SCHEMA: &str = "
+CREATE TABLE IF NOT EXISTS meta (
+    key TEXT PRIMARY KEY,
+    value TEXT NOT NULL
+);
+CREATE TABLE IF NOT EXISTS runs (
+    id TEXT PRIMARY KEY,
+    idx INTEGER NOT NULL,
+    label TEXT NOT NULL,
+    spec TEXT NOT NULL,
+    targets INTEGER NOT NULL,
+    state TEXT NOT NULL,
+    note TEXT,
+    final_hash TEXT,
+    final_step INTEGER,
+    final_size INTEGER
+);
+CREATE TABLE IF NOT EXISTS attempts (
+    work TEXT NOT NULL,
+    number INTEGER NOT NULL,
+    run TEXT NOT NULL REFERENCES runs(id),
+    target INTEGER,
+    peer TEXT NOT NULL,
+    state TEXT NOT NULL,
+    text TEXT NOT NULL DEFAULT '',
+    started_ms INTEGER NOT NULL,
+    ended_ms INTEGER,
+    PRIMARY KEY (work, number)
+);
+CREATE TABLE IF NOT EXISTS checkpoints (
+    run TEXT NOT NULL REFERENCES runs(id),
+    hash TEXT NOT NULL,
+    step INTEGER NOT NULL,
+    size INTEGER NOT NULL,
+    path TEXT NOT NULL,
+    work TEXT NOT NULL,
+    number INTEGER NOT NULL,
+    PRIMARY KEY (run, hash)
+);
+CREATE TABLE IF NOT EXISTS metrics (
+    run TEXT NOT NULL REFERENCES runs(id),
+    target INTEGER NOT NULL,
+    classes INTEGER NOT NULL,
+    counts TEXT NOT NULL,
+    scans INTEGER NOT NULL,
+    PRIMARY KEY (run, target)
+);
+CREATE TABLE IF NOT EXISTS events (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    at_ms INTEGER NOT NULL,
+    kind TEXT NOT NULL,
+    text TEXT NOT NULL
+);
+";
+
+/// What went wrong with the store; every variant names the file.
+#[derive(Debug, thiserror::Error)]
+pub enum StoreError {
+    /// The run folder could not be created.
+    #[error("cannot create the run folder {path}")]
+    Io {
+        /// The folder.
+        path: PathBuf,
+        /// What the OS said.
+        #[source]
+        source: std::io::Error,
+    },
+    /// SQLite failed.
+    #[error("{path}: {what}")]
+    Sqlite {
+        /// The database file.
+        path: PathBuf,
+        /// What the store was doing.
+        what: &'static str,
+        /// What SQLite said.
+        #[source]
+        source: rusqlite::Error,
+    },
+    /// The file was written by a build with another layout.
+    #[error("{path}: store layout version {found}, this build reads version {SCHEMA_VERSION}")]
+    Version {
+        /// The database file.
+        path: PathBuf,
+        /// The version in the file.
+        found: String,
+    },
+    /// The file belongs to a sweep of another name.
+    #[error("{path} belongs to sweep `{stored}`, not `{given}`; use another run folder")]
+    OtherSweep {
+        /// The database file.
+        path: PathBuf,
+        /// The sweep it belongs to.
+        stored: String,
+        /// The sweep being opened.
+        given: String,
+    },
+    /// The file holds runs the sweep does not have: the sweep's grid changed other than by
+    /// adding runs.
+    #[error(
+        "{path} holds {missing} run(s) that sweep `{sweep}` does not have (e.g. run {example}); \
+         a changed sweep may only add runs: use another run folder or remove the file"
+    )]
+    RunsMissing {
+        /// The database file.
+        path: PathBuf,
+        /// The sweep being opened.
+        sweep: String,
+        /// How many stored runs it lacks.
+        missing: usize,
+        /// One of them.
+        example: String,
+    },
+    /// A row holds a value this build cannot read.
+    #[error("{path}: table {table}, row {key}: {problem}")]
+    Corrupt {
+        /// The database file.
+        path: PathBuf,
+        /// The table.
+        table: &'static str,
+        /// The row's key.
+        key: String,
+        /// What is wrong with it.
+        problem: String,
+    },
+    /// A number does not fit SQLite's signed 64-bit integers.
+    #[error("{path}: {what} {value} is too large to store")]
+    TooLarge {
+        /// The database file.
+        path: PathBuf,
+        /// Which number.
+        what: &'static str,
+        /// Its value.
+        value: u64,
+    },
+    /// A record names a run the store does not hold.
+    #[error("{path}: no run {run} to record {what} for")]
+    UnknownRun {
+        /// The database file.
+        path: PathBuf,
+        /// The run.
+        run: Id,
+        /// The record.
+        what: &'static str,
+    },
+    /// A record ends an attempt the store has not seen running.
+    #[error("{path}: no running attempt {} of work {} to end", .attempt.number, .attempt.work)]
+    UnknownAttempt {
+        /// The database file.
+        path: PathBuf,
+        /// The attempt.
+        attempt: Attempt,
+    },
+}
+
+/// What [`Store::register`] did.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Registered {
+    /// Runs new to the store.
+    pub added: usize,
+    /// Runs it already held (their status kept; index and label follow the sweep file).
+    pub kept: usize,
+}
+
+/// One line of the event log.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct EventRow {
+    /// When (the scheduler's clock).
+    pub at_ms: u64,
+    /// The log line's kind.
+    pub kind: String,
+    /// The log line.
+    pub text: String,
+}
+
+/// An open store.
+#[derive(Debug)]
+pub struct Store {
+    conn: Connection,
+    path: PathBuf,
+}
+
+impl Store {
+    /// Opens `<dir>/sweep.db`, creating the folder and the tables if needed, in WAL mode.
+    pub fn open(dir: &Path) -> Result<Store, StoreError> {
+        std::fs::create_dir_all(dir)
+            .map_err(|source| StoreError::Io { path: dir.to_owned(), source })?;
+        let path = dir.join(FILE_NAME);
+        let conn = Connection::open(&path).map_err(|source| StoreError::Sqlite {
+            path: path.clone(),
+            what: "cannot open the database",
+            source,
+        })?;
+        let mut store = Store { conn, path };
+        store.init()?;
+        Ok(store)
+    }
+
+    fn init(&mut self) -> Result<(), StoreError> {
+        let path = self.path.as_path();
+        let err = sql(path, "cannot set up the database");
+        self.conn.busy_timeout(Duration::from_secs(5)).map_err(err)?;
+        let mode: String = self
+            .conn
+            .pragma_update_and_check(None, "journal_mode", "WAL", |row| row.get(0))
+            .map_err(err)?;
+        if !mode.eq_ignore_ascii_case("wal") {
+            return Err(StoreError::Sqlite {
+                path: path.to_owned(),
+                what: "cannot switch to WAL mode",
+                source: rusqlite::Error::InvalidQuery,
+            });
+        }
+        self.conn.pragma_update(None, "synchronous", "NORMAL").map_err(err)?;
+        self.conn.pragma_update(None, "foreign_keys", true).map_err(err)?;
+        let tx = self.conn.transaction().map_err(err)?;
+        tx.execute_batch(SCHEMA).map_err(err)?;
+        let version: Option<String> = tx
+            .query_row("SELECT value FROM meta WHERE key = 'version'", [], |r| r.get(0))
+            .optional()
+            .map_err(err)?;
+        match version {
+            None => {
+                tx.execute(
+                    "INSERT INTO meta (key, value) VALUES ('version', ?1)",
+                    [SCHEMA_VERSION.to_string()],
+                )
+                .map_err(err)?;
+            }
+            Some(found) if found == SCHEMA_VERSION.to_string() => {}
+            Some(found) => return Err(StoreError::Version { path: path.to_owned(), found }),
+        }
+        tx.commit().map_err(err)
+    }
+
+    /// The database file.
+    #[must_use]
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// A mapper of SQLite errors to [`StoreError::Sqlite`] naming this file.
+    fn err(&self, what: &'static str) -> impl Fn(rusqlite::Error) -> StoreError + Copy + '_ {
+        sql(&self.path, what)
+    }
+
+    /// Records the sweep's runs. A new store takes the sweep's name and runs; an existing one
+    /// must belong to a sweep of the same name whose runs it all finds in `runs` (new runs are
+    /// added, existing ones keep their state). Otherwise nothing changes and the error names
+    /// the file.
+    pub fn register(&mut self, sweep: &str, runs: &[Run]) -> Result<Registered, StoreError> {
+        let path = self.path.as_path();
+        let err = |what| sql(path, what);
+        let tx = self.conn.transaction().map_err(err("cannot start a transaction"))?;
+        let stored: Option<String> = tx
+            .query_row("SELECT value FROM meta WHERE key = 'sweep'", [], |r| r.get(0))
+            .optional()
+            .map_err(err("cannot read the sweep name"))?;
+        match stored {
+            Some(stored) if stored != sweep => {
+                return Err(StoreError::OtherSweep {
+                    path: self.path.clone(),
+                    stored,
+                    given: sweep.to_string(),
+                });
+            }
+            Some(_) => {}
+            None => {
+                tx.execute("INSERT INTO meta (key, value) VALUES ('sweep', ?1)", [sweep])
+                    .map_err(err("cannot write the sweep name"))?;
+            }
+        }
+        let given: HashSet<String> = runs.iter().map(|r| r.id.to_string()).collect();
+        let mut missing: Vec<String> = Vec::new();
+        let mut existing = HashSet::new();
+        {
+            let mut stmt = tx.prepare("SELECT id FROM runs").map_err(err("cannot read runs"))?;
+            let ids =
+                stmt.query_map([], |r| r.get::<_, String>(0)).map_err(err("cannot read runs"))?;
+            for id in ids {
+                let id = id.map_err(err("cannot read runs"))?;
+                if !given.contains(&id) {
+                    missing.push(id.clone());
+                }
+                existing.insert(id);
+            }
+        }
+        if !missing.is_empty() {
+            missing.sort();
+            return Err(StoreError::RunsMissing {
+                path: self.path.clone(),
+                sweep: sweep.to_string(),
+                missing: missing.len(),
+                example: missing.swap_remove(0),
+            });
+        }
+        let mut added = 0;
+        let mut seen = HashSet::new();
+        {
+            let mut insert = tx
+                .prepare(
+                    "INSERT INTO runs (id, idx, label, spec, targets, state) \
+                     VALUES (?1, ?2, ?3, ?4, ?5, ?6) \
+                     ON CONFLICT (id) DO UPDATE SET idx = excluded.idx, label = excluded.label",
+                )
+                .map_err(err("cannot add runs"))?;
+            for run in runs {
+                let id = run.id.to_string();
+                if !seen.insert(id.clone()) {
+                    continue;
+                }
+                let spec = serde_json::to_string(&run.spec).map_err(|e| StoreError::Corrupt {
+                    path: self.path.clone(),
+                    table: "runs",
+                    key: id.clone(),
+                    problem: format!("its spec does not serialise: {e}"),
+                })?;
+                let status = RunStatus::Pending.name();
+                insert
+                    .execute(params![
+                        id,
+                        int(path, "run index", run.index)?,
+                        run.label,
+                        spec,
+                        int(path, "target count", run.spec.targets.len() as u64)?,
+                        status
+                    ])
+                    .map_err(err("cannot add runs"))?;
+                added += usize::from(!existing.contains(&id));
+            }
+        }
+        tx.commit().map_err(err("cannot commit the runs"))?;
+        Ok(Registered { added, kept: seen.len() - added })
+    }
+
+    /// Applies one step's actions in one transaction: every [`Action::Persist`] record and every
+    /// [`Action::Log`] line (as an event at `at_ms`). Replies are not the store's business.
+    pub fn apply(&mut self, at_ms: u64, actions: &[Action]) -> Result<(), StoreError> {
+        let path = self.path.as_path();
+        let tx = self.conn.transaction().map_err(sql(path, "cannot start a transaction"))?;
+        for action in actions {
+            match action {
+                Action::Persist(record) => apply_record(&tx, path, record)?,
+                Action::Log { kind, text, .. } => {
+                    tx.execute(
+                        "INSERT INTO events (at_ms, kind, text) VALUES (?1, ?2, ?3)",
+                        params![int(path, "time", at_ms)?, kind, text],
+                    )
+                    .map_err(sql(path, "cannot write an event"))?;
+                }
+                Action::Reply(_) | Action::SweepDone => {}
+            }
+        }
+        tx.commit().map_err(sql(path, "cannot commit a step"))
+    }
+
+    /// Everything the scheduler needs to restore its state.
+    pub fn load(&self) -> Result<Snapshot, StoreError> {
+        let err = self.err("cannot read the store");
+        let mut snapshot = Snapshot::default();
+
+        let mut stmt = self
+            .conn
+            .prepare(
+                "SELECT id, state, final_hash, final_step, final_size FROM runs ORDER BY idx, id",
+            )
+            .map_err(err)?;
+        let mut rows = stmt.query([]).map_err(err)?;
+        while let Some(row) = rows.next().map_err(err)? {
+            let id: String = row.get(0).map_err(err)?;
+            let state: String = row.get(1).map_err(err)?;
+            let hash: Option<String> = row.get(2).map_err(err)?;
+            let step: Option<i64> = row.get(3).map_err(err)?;
+            let size: Option<i64> = row.get(4).map_err(err)?;
+            let status = RunStatus::parse(&state)
+                .ok_or_else(|| self.corrupt("runs", &id, format!("unknown state `{state}`")))?;
+            let final_checkpoint = match (hash, step, size) {
+                (Some(hash), Some(step), Some(size)) => Some(CheckpointRef {
+                    hash: self.hash("runs", &id, &hash)?,
+                    step: self.uint("runs", &id, "the final step", step)?,
+                    size: self.uint("runs", &id, "the final size", size)?,
+                }),
+                _ => None,
+            };
+            snapshot.runs.push(StoredRun {
+                id: self.id("runs", &id, &id)?,
+                status,
+                final_checkpoint,
+            });
+        }
+
+        let mut stmt = self
+            .conn
+            .prepare(
+                "SELECT work, number, run, target, peer, state FROM attempts ORDER BY work, number",
+            )
+            .map_err(err)?;
+        let mut rows = stmt.query([]).map_err(err)?;
+        while let Some(row) = rows.next().map_err(err)? {
+            let work: String = row.get(0).map_err(err)?;
+            let number: u32 = row.get(1).map_err(err)?;
+            let key = format!("{work} #{number}");
+            let run: String = row.get(2).map_err(err)?;
+            let target: Option<u32> = row.get(3).map_err(err)?;
+            let peer: String = row.get(4).map_err(err)?;
+            let state: String = row.get(5).map_err(err)?;
+            let outcome = if state == RUNNING {
+                None
+            } else {
+                Some(AttemptOutcome::parse(&state).ok_or_else(|| {
+                    self.corrupt("attempts", &key, format!("unknown state `{state}`"))
+                })?)
+            };
+            snapshot.attempts.push(StoredAttempt {
+                attempt: Attempt { work: self.id("attempts", &key, &work)?, number },
+                run: self.id("attempts", &key, &run)?,
+                target_index: target,
+                peer: self.id("attempts", &key, &peer)?,
+                outcome,
+            });
+        }
+
+        let mut stmt = self
+            .conn
+            .prepare(
+                "SELECT run, hash, step, size, path, work, number FROM checkpoints \
+                 ORDER BY run, step, hash",
+            )
+            .map_err(err)?;
+        let mut rows = stmt.query([]).map_err(err)?;
+        while let Some(row) = rows.next().map_err(err)? {
+            let run: String = row.get(0).map_err(err)?;
+            let hash: String = row.get(1).map_err(err)?;
+            let key = format!("{run} {hash}");
+            let work: String = row.get(5).map_err(err)?;
+            snapshot.checkpoints.push(StoredCheckpoint {
+                run: self.id("checkpoints", &key, &run)?,
+                attempt: Attempt {
+                    work: self.id("checkpoints", &key, &work)?,
+                    number: row.get(6).map_err(err)?,
+                },
+                checkpoint: CheckpointRef {
+                    hash: self.hash("checkpoints", &key, &hash)?,
+                    step: self.uint("checkpoints", &key, "the step", row.get(2).map_err(err)?)?,
+                    size: self.uint("checkpoints", &key, "the size", row.get(3).map_err(err)?)?,
+                },
+                path: row.get(4).map_err(err)?,
+            });
+        }
+
+        let mut stmt = self
+            .conn
+            .prepare("SELECT run, target, classes, counts, scans FROM metrics ORDER BY run, target")
+            .map_err(err)?;
+        let mut rows = stmt.query([]).map_err(err)?;
+        while let Some(row) = rows.next().map_err(err)? {
+            let run: String = row.get(0).map_err(err)?;
+            let target: u32 = row.get(1).map_err(err)?;
+            let key = format!("{run} target {target}");
+            let counts: String = row.get(3).map_err(err)?;
+            let counts: Vec<u64> = serde_json::from_str(&counts).map_err(|e| {
+                self.corrupt("metrics", &key, format!("counts are not a list of integers: {e}"))
+            })?;
+            snapshot.metrics.push(StoredMetric {
+                run: self.id("metrics", &key, &run)?,
+                target_index: target,
+                confusion: ConfusionMatrix { classes: row.get(2).map_err(err)?, counts },
+                scans: self.uint("metrics", &key, "the scan count", row.get(4).map_err(err)?)?,
+            });
+        }
+        Ok(snapshot)
+    }
+
+    /// The event log, oldest first; at most the last `limit` lines.
+    pub fn events(&self, limit: usize) -> Result<Vec<EventRow>, StoreError> {
+        let err = self.err("cannot read events");
+        let mut stmt = self
+            .conn
+            .prepare(
+                "SELECT at_ms, kind, text FROM \
+                 (SELECT id, at_ms, kind, text FROM events ORDER BY id DESC LIMIT ?1) ORDER BY id",
+            )
+            .map_err(err)?;
+        let rows = stmt
+            .query_map([i64::try_from(limit).unwrap_or(i64::MAX)], |r| {
+                let at_ms: i64 = r.get(0)?;
+                let at_ms = u64::try_from(at_ms).unwrap_or(0);
+                Ok(EventRow { at_ms, kind: r.get(1)?, text: r.get(2)? })
+            })
+            .map_err(err)?;
+        rows.collect::<Result<_, _>>().map_err(err)
+    }
+
+    /// Checks the file: SQLite's `PRAGMA integrity_check`, then the store's invariants: no work
+    /// completed twice and nothing started after it completed, attempts numbered 1..n per work
+    /// without gaps, every trained run has a final checkpoint, and every done run a score per
+    /// target. Returns the problems found (empty when all hold).
+    pub fn integrity_check(&self) -> Result<Vec<String>, StoreError> {
+        let err = self.err("cannot check the store");
+        let mut problems = Vec::new();
+        let mut stmt = self.conn.prepare("PRAGMA integrity_check").map_err(err)?;
+        let lines = stmt.query_map([], |r| r.get::<_, String>(0)).map_err(err)?;
+        for line in lines {
+            let line = line.map_err(err)?;
+            if line != "ok" {
+                problems.push(format!("sqlite: {line}"));
+            }
+        }
+        let checks: &[(&str, &str)] = &[
+            (
+                "SELECT work || ' completed by ' || COUNT(*) || ' attempts' FROM attempts \
+                 WHERE state = 'finished' GROUP BY work HAVING COUNT(*) > 1",
+                "work done twice",
+            ),
+            (
+                "SELECT a.work || ' attempt ' || a.number || ' started after attempt ' || f.number \
+                 || ' finished it' FROM attempts a JOIN attempts f \
+                 ON f.work = a.work AND f.state = 'finished' AND a.number > f.number",
+                "work ran again after it finished",
+            ),
+            (
+                "SELECT work || ' has attempts ' || MIN(number) || '..' || MAX(number) || ' but ' \
+                 || COUNT(*) || ' rows' FROM attempts GROUP BY work \
+                 HAVING MIN(number) != 1 OR MAX(number) != COUNT(*)",
+                "attempt numbers with gaps",
+            ),
+            (
+                "SELECT id || ' is ' || state || ' without a final checkpoint' FROM runs \
+                 WHERE state IN ('trained', 'evaluating', 'done') AND targets > 0 \
+                 AND final_hash IS NULL",
+                "trained run without checkpoint",
+            ),
+            (
+                "SELECT r.id || ' is done with ' || COUNT(m.target) || ' of ' || r.targets \
+                 || ' target scores' FROM runs r LEFT JOIN metrics m \
+                 ON m.run = r.id AND m.target >= 0 AND m.target < r.targets \
+                 WHERE r.state = 'done' GROUP BY r.id HAVING COUNT(m.target) != r.targets",
+                "done run without all scores",
+            ),
+            (
+                "SELECT id || ' has state ' || state FROM runs WHERE state NOT IN \
+                 ('pending', 'training', 'trained', 'evaluating', 'done', 'failed')",
+                "unknown run state",
+            ),
+        ];
+        for (query, what) in checks {
+            let mut stmt = self.conn.prepare(query).map_err(err)?;
+            let rows = stmt.query_map([], |r| r.get::<_, String>(0)).map_err(err)?;
+            for row in rows {
+                problems.push(format!("{what}: {}", row.map_err(err)?));
+            }
+        }
+        Ok(problems)
+    }
+
+    fn corrupt(&self, table: &'static str, key: &str, problem: String) -> StoreError {
+        StoreError::Corrupt { path: self.path.clone(), table, key: key.to_string(), problem }
+    }
+
+    fn id(&self, table: &'static str, key: &str, text: &str) -> Result<Id, StoreError> {
+        Id::from_str(text)
+            .map_err(|e| self.corrupt(table, key, format!("`{text}` is not a UUID: {e}")))
+    }
+
+    /// A stored integer that must not be negative.
+    fn uint(
+        &self,
+        table: &'static str,
+        key: &str,
+        what: &str,
+        value: i64,
+    ) -> Result<u64, StoreError> {
+        u64::try_from(value).map_err(|_| self.corrupt(table, key, format!("{what} is {value}")))
+    }
+
+    fn hash(&self, table: &'static str, key: &str, text: &str) -> Result<Sha256, StoreError> {
+        Sha256::from_hex(text)
+            .ok_or_else(|| self.corrupt(table, key, format!("`{text}` is not a SHA-256 in hex")))
+    }
+}
+
+/// A mapper of SQLite errors naming `path`.
+fn sql<'a>(
+    path: &'a Path,
+    what: &'static str,
+) -> impl Fn(rusqlite::Error) -> StoreError + Copy + 'a {
+    move |source| StoreError::Sqlite { path: path.to_owned(), what, source }
+}
+
+fn apply_record(tx: &Transaction<'_>, path: &Path, record: &Record) -> Result<(), StoreError> {
+    let unknown_run = |run: Id, what| StoreError::UnknownRun { path: path.to_owned(), run, what };
+    match record {
+        Record::RunState { run, status, note } => {
+            let changed = tx
+                .execute(
+                    "UPDATE runs SET state = ?2, note = ?3 WHERE id = ?1",
+                    params![run.to_string(), status.name(), note],
+                )
+                .map_err(sql(path, "cannot record a run's state"))?;
+            if changed == 0 {
+                return Err(unknown_run(*run, "a state"));
+            }
+        }
+        Record::AttemptStarted { attempt, run, target_index, peer, at_ms } => {
+            tx.execute(
+                "INSERT INTO attempts (work, number, run, target, peer, state, started_ms) \
+                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)",
+                params![
+                    attempt.work.to_string(),
+                    attempt.number,
+                    run.to_string(),
+                    target_index,
+                    peer.to_string(),
+                    RUNNING,
+                    int(path, "start time", *at_ms)?
+                ],
+            )
+            .map_err(sql(path, "cannot record an attempt"))?;
+        }
+        Record::AttemptEnded { attempt, outcome, text, at_ms } => {
+            let changed = tx
+                .execute(
+                    "UPDATE attempts SET state = ?3, text = ?4, ended_ms = ?5 \
+                     WHERE work = ?1 AND number = ?2 AND state = ?6",
+                    params![
+                        attempt.work.to_string(),
+                        attempt.number,
+                        outcome.name(),
+                        text,
+                        int(path, "end time", *at_ms)?,
+                        RUNNING
+                    ],
+                )
+                .map_err(sql(path, "cannot record the end of an attempt"))?;
+            if changed == 0 {
+                return Err(StoreError::UnknownAttempt {
+                    path: path.to_owned(),
+                    attempt: *attempt,
+                });
+            }
+        }
+        Record::Checkpoint(c) => {
+            tx.execute(
+                "INSERT INTO checkpoints (run, hash, step, size, path, work, number) \
+                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)",
+                params![
+                    c.run.to_string(),
+                    c.checkpoint.hash.hex(),
+                    int(path, "checkpoint step", c.checkpoint.step)?,
+                    int(path, "checkpoint size", c.checkpoint.size)?,
+                    c.path,
+                    c.attempt.work.to_string(),
+                    c.attempt.number
+                ],
+            )
+            .map_err(sql(path, "cannot record a checkpoint"))?;
+        }
+        Record::Trained { run, checkpoint } => {
+            let changed = tx
+                .execute(
+                    "UPDATE runs SET final_hash = ?2, final_step = ?3, final_size = ?4 WHERE id = ?1",
+                    params![
+                        run.to_string(),
+                        checkpoint.hash.hex(),
+                        int(path, "checkpoint step", checkpoint.step)?,
+                        int(path, "checkpoint size", checkpoint.size)?
+                    ],
+                )
+                .map_err(sql(path, "cannot record a final checkpoint"))?;
+            if changed == 0 {
+                return Err(unknown_run(*run, "a final checkpoint"));
+            }
+        }
+        Record::Metric(m) => {
+            let counts =
+                serde_json::to_string(&m.confusion.counts).map_err(|e| StoreError::Corrupt {
+                    path: path.to_owned(),
+                    table: "metrics",
+                    key: format!("{} target {}", m.run, m.target_index),
+                    problem: format!("counts do not serialise: {e}"),
+                })?;
+            tx.execute(
+                "INSERT INTO metrics (run, target, classes, counts, scans) \
+                 VALUES (?1, ?2, ?3, ?4, ?5)",
+                params![
+                    m.run.to_string(),
+                    m.target_index,
+                    m.confusion.classes,
+                    counts,
+                    int(path, "scan count", m.scans)?
+                ],
+            )
+            .map_err(sql(path, "cannot record a score"))?;
+        }
+    }
+    Ok(())
+}
+
+/// `value` as SQLite's integer, or an error naming it.
+fn int(path: &Path, what: &'static str, value: u64) -> Result<i64, StoreError> {
+    i64::try_from(value).map_err(|_| StoreError::TooLarge { path: path.to_owned(), what, value })
+}

@@ -1,0 +1,390 @@
+//! Store tests on real files in a temporary folder: round trips, reopening, sweep checks, WAL
+//! concurrency, atomic steps and the integrity check.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use protocol::{Attempt, CheckpointRef, ConfusionMatrix, FailureKind, Id, Sha256};
+use rusqlite::Connection;
+
+use super::*;
+use crate::scheduler::{Action, AttemptOutcome, Level, Record, RunStatus, StoredMetric};
+use crate::spec::{self, Run};
+
+/// A folder under the system's temp dir, removed on drop.
+pub(crate) struct TempDir(PathBuf);
+
+impl TempDir {
+    pub(crate) fn new(tag: &str) -> TempDir {
+        static NEXT: AtomicU64 = AtomicU64::new(0);
+        let nanos = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos());
+        let name = format!(
+            "coordinator-{tag}-{}-{}-{nanos}",
+            std::process::id(),
+            NEXT.fetch_add(1, Ordering::Relaxed)
+        );
+        let path = std::env::temp_dir().join(name);
+        std::fs::create_dir_all(&path).expect("temp dir");
+        TempDir(path)
+    }
+
+    pub(crate) fn path(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+fn runs(seeds: u64) -> Vec<Run> {
+    let text = format!(
+        "name: s\nprofile: smoke\nsource: synthetic-kitti\n\
+         targets: [synthetic-kitti, synthetic-poss]\nseeds: {seeds}\n"
+    );
+    spec::parse(&text).unwrap().runs().collect()
+}
+
+fn id(run: &Run) -> Id {
+    Id::from(run.id)
+}
+
+fn hash(byte: u8) -> Sha256 {
+    Sha256([byte; 32])
+}
+
+fn persist(records: Vec<Record>) -> Vec<Action> {
+    records.into_iter().map(Action::Persist).collect()
+}
+
+fn started(work: Id, number: u32, run: Id, target: Option<u32>, at_ms: u64) -> Record {
+    Record::AttemptStarted {
+        attempt: Attempt { work, number },
+        run,
+        target_index: target,
+        peer: Id([9; 16]),
+        at_ms,
+    }
+}
+
+fn ended(work: Id, number: u32, outcome: AttemptOutcome, at_ms: u64) -> Record {
+    Record::AttemptEnded { attempt: Attempt { work, number }, outcome, text: "t".into(), at_ms }
+}
+
+fn state(run: Id, status: RunStatus) -> Record {
+    Record::RunState { run, status, note: None }
+}
+
+fn metric(run: Id, target: u32) -> Record {
+    Record::Metric(StoredMetric {
+        run,
+        target_index: target,
+        confusion: ConfusionMatrix { classes: 2, counts: vec![7, 1, 2, u64::from(target) + 9] },
+        scans: 3,
+    })
+}
+
+/// A run trained by attempt 2 (attempt 1 lost), scored on both targets.
+fn done_run_records(run: Id) -> Vec<Record> {
+    let ckpt = CheckpointRef { hash: hash(1), step: 20, size: 123 };
+    let (t0, t1) = (crate::scheduler::eval_task_id(run, 0), crate::scheduler::eval_task_id(run, 1));
+    vec![
+        started(run, 1, run, None, 10),
+        state(run, RunStatus::Training),
+        ended(run, 1, AttemptOutcome::Lost, 20),
+        state(run, RunStatus::Pending),
+        started(run, 2, run, None, 30),
+        state(run, RunStatus::Training),
+        Record::Checkpoint(StoredCheckpoint {
+            run,
+            attempt: Attempt { work: run, number: 2 },
+            checkpoint: ckpt,
+            path: "ckpt/a".into(),
+        }),
+        ended(run, 2, AttemptOutcome::Finished, 40),
+        Record::Trained { run, checkpoint: ckpt },
+        state(run, RunStatus::Trained),
+        started(t0, 1, run, Some(0), 50),
+        started(t1, 1, run, Some(1), 50),
+        state(run, RunStatus::Evaluating),
+        ended(t0, 1, AttemptOutcome::Finished, 60),
+        metric(run, 0),
+        ended(t1, 1, AttemptOutcome::Finished, 60),
+        metric(run, 1),
+        state(run, RunStatus::Done),
+    ]
+}
+
+#[test]
+fn open_creates_the_file_in_wal_mode() {
+    let dir = TempDir::new("store");
+    let folder = dir.path().join("runs").join("s");
+    let store = Store::open(&folder).unwrap();
+    assert_eq!(store.path(), folder.join("sweep.db"));
+    let mode: String = store.conn.query_row("PRAGMA journal_mode", [], |r| r.get(0)).unwrap();
+    assert_eq!(mode, "wal");
+    // A second connection sees the mode too: WAL is a property of the file.
+    let other = Connection::open(store.path()).unwrap();
+    let mode: String = other.query_row("PRAGMA journal_mode", [], |r| r.get(0)).unwrap();
+    assert_eq!(mode, "wal");
+    assert!(folder.join("sweep.db-wal").exists(), "the write-ahead log file exists");
+}
+
+#[test]
+fn records_survive_reopening() {
+    let dir = TempDir::new("store");
+    let runs = runs(2);
+    let (r0, r1) = (id(&runs[0]), id(&runs[1]));
+    {
+        let mut store = Store::open(dir.path()).unwrap();
+        assert_eq!(store.register("s", &runs).unwrap(), Registered { added: 2, kept: 0 });
+        store.apply(100, &persist(done_run_records(r0))).unwrap();
+        let mut actions =
+            persist(vec![started(r1, 1, r1, None, 70), state(r1, RunStatus::Training)]);
+        actions.push(Action::Log { level: Level::Info, kind: "assign", text: "r1 #1".into() });
+        actions.push(Action::SweepDone);
+        store.apply(110, &actions).unwrap();
+    }
+    let store = Store::open(dir.path()).unwrap();
+    let snapshot = store.load().unwrap();
+    let ckpt = CheckpointRef { hash: hash(1), step: 20, size: 123 };
+    assert_eq!(
+        snapshot.runs,
+        vec![
+            StoredRun { id: r0, status: RunStatus::Done, final_checkpoint: Some(ckpt) },
+            StoredRun { id: r1, status: RunStatus::Training, final_checkpoint: None },
+        ]
+    );
+    let mut attempts: Vec<(Id, u32, Option<u32>, Option<AttemptOutcome>)> = snapshot
+        .attempts
+        .iter()
+        .map(|a| (a.attempt.work, a.attempt.number, a.target_index, a.outcome))
+        .collect();
+    attempts.sort_by_key(|a| (a.0, a.1));
+    let (t0, t1) = (crate::scheduler::eval_task_id(r0, 0), crate::scheduler::eval_task_id(r0, 1));
+    let mut expected = vec![
+        (r0, 1, None, Some(AttemptOutcome::Lost)),
+        (r0, 2, None, Some(AttemptOutcome::Finished)),
+        (t0, 1, Some(0), Some(AttemptOutcome::Finished)),
+        (t1, 1, Some(1), Some(AttemptOutcome::Finished)),
+        (r1, 1, None, None),
+    ];
+    expected.sort_by_key(|a| (a.0, a.1));
+    assert_eq!(attempts, expected);
+    assert_eq!(snapshot.checkpoints.len(), 1);
+    assert_eq!(snapshot.checkpoints[0].path, "ckpt/a");
+    assert_eq!(snapshot.checkpoints[0].attempt, Attempt { work: r0, number: 2 });
+    let scores: Vec<(u32, Vec<u64>)> =
+        snapshot.metrics.iter().map(|m| (m.target_index, m.confusion.counts.clone())).collect();
+    assert_eq!(scores, vec![(0, vec![7, 1, 2, 9]), (1, vec![7, 1, 2, 10])]);
+    let events = store.events(10).unwrap();
+    assert_eq!(events.len(), 1, "only log lines become events");
+    assert_eq!(
+        (events[0].at_ms, events[0].kind.as_str(), events[0].text.as_str()),
+        (110, "assign", "r1 #1")
+    );
+    assert_eq!(store.integrity_check().unwrap(), Vec::<String>::new());
+    // The spec is stored as its canonical JSON.
+    let spec: String = store
+        .conn
+        .query_row("SELECT spec FROM runs WHERE id = ?1", [r0.to_string()], |r| r.get(0))
+        .unwrap();
+    assert_eq!(spec, serde_json::to_string(&runs[0].spec).unwrap());
+}
+
+#[test]
+fn another_sweep_is_refused_and_changes_nothing() {
+    let dir = TempDir::new("store");
+    let mut store = Store::open(dir.path()).unwrap();
+    store.register("s", &runs(2)).unwrap();
+    // Seeds [0] only: run 1 of the store is missing from this sweep.
+    let error = store.register("s", &runs(1)).unwrap_err();
+    let text = error.to_string();
+    assert!(text.contains(&store.path().display().to_string()), "{text}");
+    assert!(text.contains("1 run(s) that sweep `s` does not have"), "{text}");
+    assert!(text.contains(&runs(2)[1].id.to_string()), "names the missing run: {text}");
+    let error = store.register("other", &runs(2)).unwrap_err();
+    assert!(matches!(&error, StoreError::OtherSweep { stored, .. } if stored == "s"), "{error}");
+    assert!(error.to_string().contains("sweep.db belongs to sweep `s`, not `other`"), "{error}");
+    let count: i64 = store.conn.query_row("SELECT COUNT(*) FROM runs", [], |r| r.get(0)).unwrap();
+    assert_eq!(count, 2);
+}
+
+#[test]
+fn a_sweep_that_adds_runs_keeps_the_old_ones() {
+    let dir = TempDir::new("store");
+    let (two, three) = (runs(2), runs(3));
+    assert_eq!(two[..], three[..2], "seeds 0,1 are the first two runs of seeds 0,1,2");
+    {
+        let mut store = Store::open(dir.path()).unwrap();
+        store.register("s", &two).unwrap();
+        store.apply(5, &persist(done_run_records(id(&two[0])))).unwrap();
+    }
+    let mut store = Store::open(dir.path()).unwrap();
+    assert_eq!(store.register("s", &three).unwrap(), Registered { added: 1, kept: 2 });
+    // The same runs twice in one call are one run: the id is the key.
+    let doubled: Vec<Run> = three.iter().chain(&three).cloned().collect();
+    assert_eq!(store.register("s", &doubled).unwrap(), Registered { added: 0, kept: 3 });
+    let snapshot = store.load().unwrap();
+    let statuses: Vec<RunStatus> = snapshot.runs.iter().map(|r| r.status).collect();
+    assert_eq!(statuses, vec![RunStatus::Done, RunStatus::Pending, RunStatus::Pending]);
+    assert_eq!(snapshot.attempts.len(), 4, "the done run's attempts are kept");
+}
+
+#[test]
+fn a_step_is_all_or_nothing() {
+    let dir = TempDir::new("store");
+    let runs = runs(1);
+    let r0 = id(&runs[0]);
+    let mut store = Store::open(dir.path()).unwrap();
+    store.register("s", &runs).unwrap();
+    let actions = persist(vec![
+        started(r0, 1, r0, None, 1),
+        state(r0, RunStatus::Training),
+        // Attempt 2 was never started: the whole step must be rolled back.
+        ended(r0, 2, AttemptOutcome::Finished, 2),
+    ]);
+    let error = store.apply(2, &actions).unwrap_err();
+    assert!(matches!(error, StoreError::UnknownAttempt { attempt, .. } if attempt.number == 2));
+    let snapshot = store.load().unwrap();
+    assert!(snapshot.attempts.is_empty());
+    assert_eq!(snapshot.runs[0].status, RunStatus::Pending);
+    let stranger = Id([3; 16]);
+    let error = store.apply(3, &persist(vec![state(stranger, RunStatus::Done)])).unwrap_err();
+    assert!(error.to_string().contains(&format!("no run {stranger} to record a state")), "{error}");
+    // Ending an attempt twice is refused: only a running attempt can end.
+    store.apply(4, &persist(vec![started(r0, 1, r0, None, 4)])).unwrap();
+    store.apply(5, &persist(vec![ended(r0, 1, AttemptOutcome::Expired, 5)])).unwrap();
+    let again = store.apply(6, &persist(vec![ended(r0, 1, AttemptOutcome::Lost, 6)]));
+    assert!(matches!(again, Err(StoreError::UnknownAttempt { .. })));
+}
+
+#[test]
+fn a_second_connection_reads_while_the_first_writes() {
+    let dir = TempDir::new("store");
+    let runs = runs(1);
+    let r0 = id(&runs[0]);
+    let mut store = Store::open(dir.path()).unwrap();
+    store.register("s", &runs).unwrap();
+    let mut reader = Connection::open(store.path()).unwrap();
+    let attempts =
+        |c: &Connection| c.query_row("SELECT COUNT(*) FROM attempts", [], |r| r.get::<_, i64>(0));
+
+    // The reader holds a read transaction: its snapshot stays fixed while the writer commits.
+    let read = reader.transaction().unwrap();
+    assert_eq!(attempts(&read).unwrap(), 0);
+    store.apply(1, &persist(vec![started(r0, 1, r0, None, 1)])).unwrap();
+    store.apply(2, &persist(vec![ended(r0, 1, AttemptOutcome::Lost, 2)])).unwrap();
+    assert_eq!(attempts(&read).unwrap(), 0, "the reader's snapshot is unchanged");
+    read.commit().unwrap();
+    assert_eq!(attempts(&reader).unwrap(), 1, "a new read sees the commits");
+
+    // And the writer's open transaction does not block a reader either.
+    let write = store.conn.transaction().unwrap();
+    write
+        .execute("INSERT INTO events (at_ms, kind, text) VALUES (1, 'k', 'uncommitted')", [])
+        .unwrap();
+    let events: i64 = reader.query_row("SELECT COUNT(*) FROM events", [], |r| r.get(0)).unwrap();
+    assert_eq!(events, 0, "uncommitted rows are invisible to the reader");
+    write.commit().unwrap();
+    let events: i64 = reader.query_row("SELECT COUNT(*) FROM events", [], |r| r.get(0)).unwrap();
+    assert_eq!(events, 1);
+}
+
+#[test]
+fn integrity_check_finds_each_broken_invariant() {
+    let dir = TempDir::new("store");
+    let runs = runs(3);
+    let (r0, r1, r2) = (id(&runs[0]), id(&runs[1]), id(&runs[2]));
+    let mut store = Store::open(dir.path()).unwrap();
+    store.register("s", &runs).unwrap();
+    store.apply(1, &persist(done_run_records(r0))).unwrap();
+    assert_eq!(store.integrity_check().unwrap(), Vec::<String>::new());
+
+    // Bypass the scheduler to break each invariant once.
+    let c = &store.conn;
+    c.execute("DELETE FROM metrics WHERE run = ?1 AND target = 1", [r0.to_string()]).unwrap();
+    c.execute(
+        "INSERT INTO attempts (work, number, run, peer, state, started_ms) \
+         VALUES (?1, 3, ?1, 'p', 'finished', 9)",
+        [r0.to_string()],
+    )
+    .unwrap();
+    c.execute(
+        "INSERT INTO attempts (work, number, run, peer, state, started_ms) \
+         VALUES (?1, 1, ?1, 'p', 'lost', 1), (?1, 3, ?1, 'p', 'running', 3)",
+        [r1.to_string()],
+    )
+    .unwrap();
+    c.execute("UPDATE runs SET state = 'evaluating' WHERE id = ?1", [r2.to_string()]).unwrap();
+    let problems = store.integrity_check().unwrap();
+    let expect = [
+        format!("work done twice: {r0} completed by 2 attempts"),
+        format!("work ran again after it finished: {r0} attempt 3 started after attempt 2"),
+        format!("attempt numbers with gaps: {r1} has attempts 1..3 but 2 rows"),
+        format!("trained run without checkpoint: {r2} is evaluating"),
+        format!("done run without all scores: {r0} is done with 1 of 2 target scores"),
+    ];
+    for e in &expect {
+        assert!(
+            problems.iter().any(|p| p.starts_with(e.as_str())),
+            "missing {e:?} in {problems:#?}"
+        );
+    }
+    assert_eq!(problems.len(), expect.len(), "{problems:#?}");
+}
+
+#[test]
+fn bad_rows_and_versions_are_errors_naming_the_file() {
+    let dir = TempDir::new("store");
+    let runs = runs(1);
+    {
+        let mut store = Store::open(dir.path()).unwrap();
+        store.register("s", &runs).unwrap();
+        store.conn.execute("UPDATE runs SET state = 'sleeping'", []).unwrap();
+        let error = store.load().unwrap_err();
+        let text = error.to_string();
+        assert!(text.contains("sweep.db: table runs, row"), "{text}");
+        assert!(text.contains("unknown state `sleeping`"), "{text}");
+        store.conn.execute("UPDATE meta SET value = '99' WHERE key = 'version'", []).unwrap();
+    }
+    let error = Store::open(dir.path()).unwrap_err();
+    assert!(matches!(&error, StoreError::Version { found, .. } if found == "99"), "{error}");
+    assert!(error.to_string().contains("layout version 99, this build reads version 1"));
+
+    // A file where the run folder should be.
+    let blocked = dir.path().join("file");
+    std::fs::write(&blocked, b"x").unwrap();
+    let error = Store::open(&blocked.join("sub")).unwrap_err();
+    assert!(matches!(error, StoreError::Io { .. }), "{error}");
+    assert!(error.to_string().contains("file/sub"), "{error}");
+}
+
+#[test]
+fn failure_outcomes_and_notes_round_trip() {
+    let dir = TempDir::new("store");
+    let runs = runs(1);
+    let r0 = id(&runs[0]);
+    let mut store = Store::open(dir.path()).unwrap();
+    store.register("s", &runs).unwrap();
+    let outcome = AttemptOutcome::Failed(FailureKind::InvalidConfig);
+    store
+        .apply(
+            1,
+            &persist(vec![
+                started(r0, 1, r0, None, 1),
+                ended(r0, 1, outcome, 2),
+                Record::RunState { run: r0, status: RunStatus::Failed, note: Some("why".into()) },
+            ]),
+        )
+        .unwrap();
+    let snapshot = Store::open(dir.path()).unwrap().load().unwrap();
+    assert_eq!(snapshot.attempts[0].outcome, Some(outcome));
+    assert_eq!(snapshot.runs[0].status, RunStatus::Failed);
+    let note: String = store.conn.query_row("SELECT note FROM runs", [], |r| r.get(0)).unwrap();
+    assert_eq!(note, "why");
+}

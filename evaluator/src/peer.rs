@@ -1,0 +1,202 @@
+//! The evaluator peer: asks the coordinator for evaluation tasks, fetches the run's checkpoint by
+//! hash (keeping the last one, since a run's targets usually come one after another), runs
+//! inference over the target split on its own thread, and reports the confusion matrix.
+//!
+//! A refused report means the task was fenced; nothing more is sent for it. Told to stop, the
+//! peer cancels the running inference and leaves: the lease hands the task to another peer.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use protocol::peer::{Client, PeerError};
+use protocol::transfer::{self, TransferOptions};
+use protocol::{
+    Attempt, EvalResult, EvalTask, Failure, FailureKind, Message, Progress, RunFailed, Sha256, Work,
+};
+use tokio::sync::mpsc;
+use trainer::device::ComputeDevice;
+use trainer::train::Checkpoint;
+use trainer::train::source::{Purpose, Source, dataset_of};
+
+use crate::infer::{InferConfig, InferError, infer};
+
+/// Scans per inference pass.
+pub const EVAL_BATCH: usize = 2;
+
+/// How an evaluator peer works.
+#[derive(Clone, Debug)]
+pub struct EvaluatorOptions {
+    /// Where it computes.
+    pub device: ComputeDevice,
+    /// Where real datasets live (`<root>/<dataset name>`), unless the sweep names a path.
+    pub data_root: Option<PathBuf>,
+    /// Checkpoint transfer settings.
+    pub transfer: TransferOptions,
+}
+
+impl EvaluatorOptions {
+    /// CPU, no data root, default transfers.
+    pub fn new(device: ComputeDevice) -> Self {
+        EvaluatorOptions { device, data_root: None, transfer: TransferOptions::default() }
+    }
+}
+
+enum FromInference {
+    Progress(Progress),
+    Done(Result<(protocol::ConfusionMatrix, u64), (FailureKind, String)>),
+}
+
+/// Serves evaluation work until the sweep is finished or the peer is told to stop.
+pub async fn serve(client: &mut Client, opts: &EvaluatorOptions) -> Result<(), PeerError> {
+    let mut cache: Option<(Sha256, Arc<Checkpoint>)> = None;
+    loop {
+        if client.stopping() {
+            return Ok(());
+        }
+        match client.next_work().await {
+            Ok(Work::Evaluate(task)) => evaluate(client, task, opts, &mut cache).await,
+            Ok(Work::Idle { retry_after_ms }) => {
+                if client.pause(Duration::from_millis(retry_after_ms)).await.is_err() {
+                    return Ok(());
+                }
+            }
+            Ok(Work::Finished) => return Ok(()),
+            Ok(Work::Train(a)) => {
+                tracing::warn!(attempt = ?a.attempt, "an evaluator was sent training work");
+                let _ = client.pause(Duration::from_secs(1)).await;
+            }
+            Err(PeerError::Stopped) => return Ok(()),
+            Err(e) => return Err(e),
+        }
+    }
+}
+
+fn failed(attempt: Attempt, kind: FailureKind, text: String) -> Message {
+    Message::RunFailed(RunFailed { attempt, failure: Failure { kind, text } })
+}
+
+async fn report(client: &Client, message: Message) {
+    match client.report(&message).await {
+        Ok(()) => {}
+        Err(PeerError::Refused(reason)) => {
+            tracing::warn!(%reason, kind = message.kind(), "report refused (task fenced)");
+        }
+        Err(e) => tracing::warn!(error = %e, kind = message.kind(), "report not delivered"),
+    }
+}
+
+async fn evaluate(
+    client: &Client,
+    task: EvalTask,
+    opts: &EvaluatorOptions,
+    cache: &mut Option<(Sha256, Arc<Checkpoint>)>,
+) {
+    let attempt = task.attempt;
+    let _token = match client.attempt_token(&attempt).await {
+        Ok(t) => t,
+        Err(e) => {
+            tracing::warn!(error = %e, "cannot declare the task's token");
+            return;
+        }
+    };
+    tracing::info!(run = %task.run, target = task.target.name(), "evaluating");
+    let checkpoint = match cache {
+        Some((hash, c)) if *hash == task.checkpoint.hash => Arc::clone(c),
+        _ => {
+            let fetched = transfer::fetch(client.bus(), client.keys(), &task.checkpoint, &opts.transfer)
+                .await
+                .map_err(|e| e.to_string())
+                .and_then(|b| Checkpoint::from_bytes(&b).map_err(|e| e.to_string()));
+            match fetched {
+                Ok(c) => {
+                    let c = Arc::new(c);
+                    *cache = Some((task.checkpoint.hash, Arc::clone(&c)));
+                    c
+                }
+                Err(text) => {
+                    return report(client, failed(attempt, FailureKind::Checkpoint, text)).await;
+                }
+            }
+        }
+    };
+    let cancel = Arc::new(AtomicBool::new(false));
+    let (tx, mut rx) = mpsc::unbounded_channel();
+    let worker = {
+        let (cancel, data_root, device) = (Arc::clone(&cancel), opts.data_root.clone(), opts.device);
+        let task = task.clone();
+        std::thread::Builder::new().name(format!("eval-{}", attempt.work.short())).spawn(move || {
+            let result = run_inference(&task, &checkpoint, device, data_root, &cancel, &tx);
+            let _ = tx.send(FromInference::Done(result));
+        })
+    };
+    if let Err(e) = worker {
+        let text = format!("cannot start the inference thread: {e}");
+        return report(client, failed(attempt, FailureKind::Internal, text)).await;
+    }
+    let mut stop = client.stop_signal();
+    let result = loop {
+        tokio::select! {
+            m = rx.recv() => match m {
+                Some(FromInference::Progress(p)) => client.progress(p).await,
+                Some(FromInference::Done(r)) => break r,
+                None => break Err((FailureKind::Internal, "the inference thread vanished".into())),
+            },
+            _ = protocol::peer::stopped(&mut stop), if !cancel.load(Ordering::Relaxed) => {
+                cancel.store(true, Ordering::Relaxed);
+            }
+        }
+    };
+    let message = match result {
+        Ok((confusion, scans)) => Message::EvalResult(EvalResult {
+            attempt,
+            run: task.run,
+            target_index: task.target_index,
+            confusion,
+            scans,
+        }),
+        Err((kind, text)) => failed(attempt, kind, text),
+    };
+    report(client, message).await;
+}
+
+fn run_inference(
+    task: &EvalTask,
+    checkpoint: &Checkpoint,
+    device: ComputeDevice,
+    data_root: Option<PathBuf>,
+    cancel: &AtomicBool,
+    tx: &mpsc::UnboundedSender<FromInference>,
+) -> Result<(protocol::ConfusionMatrix, u64), (FailureKind, String)> {
+    let device = device.burn().map_err(|t| (FailureKind::InvalidConfig, t))?;
+    let net = checkpoint.network(&device).map_err(|e| (e.failure_kind(), e.to_string()))?;
+    let source = Source::open(&task.target, Purpose::Evaluate, task.spec.data.eval_scans, data_root.as_deref())
+        .map_err(|e| (FailureKind::Data, e.to_string()))?;
+    let cfg = InferConfig::new(dataset_of(&task.target), task.spec.model.voxel_size as f32, EVAL_BATCH)
+        .map_err(|e| (FailureKind::InvalidConfig, e.to_string()))?;
+    let attempt = task.attempt;
+    let inference = infer(
+        &net.unet,
+        &cfg,
+        source.len(),
+        |i| source.read(i),
+        |p| {
+            let _ = tx.send(FromInference::Progress(Progress {
+                attempt,
+                done: p.scans_done as u64,
+                total: p.total as u64,
+                losses: Vec::new(),
+                lr: 0.0,
+                scans_per_s: p.scans_done as f64 / p.elapsed.as_secs_f64().max(1e-9),
+            }));
+        },
+        cancel,
+    )
+    .map_err(|e| match e {
+        InferError::Cancelled { .. } => (FailureKind::Interrupted, e.to_string()),
+        InferError::Load { .. } => (FailureKind::Data, e.to_string()),
+        other => (FailureKind::Internal, other.to_string()),
+    })?;
+    Ok((inference.confusion.to_wire(), inference.scans as u64))
+}

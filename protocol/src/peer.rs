@@ -1,0 +1,182 @@
+//! The peer side of the protocol, shared by trainer and evaluator peers: introduce yourself, ask
+//! for work, report on an attempt, keep the liveliness tokens up, and ride out a coordinator that
+//! is restarting (every request is retried until it answers or the peer is told to stop).
+//!
+//! What to do with the work is the caller's business (`trainer::peer`, `evaluator::peer`).
+
+use std::time::Duration;
+
+use tokio::sync::watch;
+
+use crate::bus::{Bus, BusError, Token};
+use crate::keys::Keys;
+use crate::message::{Attempt, Id, Message, PeerHello, Progress, Welcome, Work, WorkRequest};
+
+/// How long one request waits for the coordinator before it is sent again.
+pub const REQUEST_TIMEOUT: Duration = Duration::from_secs(5);
+/// Pause between retries of a request the coordinator did not answer.
+pub const RETRY_PAUSE: Duration = Duration::from_millis(500);
+
+/// Why a peer request gave up.
+#[derive(Debug, thiserror::Error)]
+pub enum PeerError {
+    /// The coordinator said no; for an attempt this means it was fenced (or never existed).
+    #[error("the coordinator refused: {0}")]
+    Refused(String),
+    /// The peer is shutting down.
+    #[error("shutting down")]
+    Stopped,
+    /// The bus itself failed (not a timeout).
+    #[error(transparent)]
+    Bus(BusError),
+    /// The coordinator answered with a message that does not fit the request.
+    #[error("unexpected reply to {request}: {reply}")]
+    Unexpected {
+        /// The request kind.
+        request: &'static str,
+        /// The reply kind.
+        reply: &'static str,
+    },
+}
+
+/// A peer's connection to its coordinator.
+pub struct Client {
+    bus: Bus,
+    keys: Keys,
+    hello: PeerHello,
+    stop: watch::Receiver<bool>,
+    _peer_token: Token,
+}
+
+impl Client {
+    /// Declares the peer's liveliness token and introduces the peer (retrying until the
+    /// coordinator answers).
+    pub async fn connect(
+        bus: Bus,
+        keys: Keys,
+        hello: PeerHello,
+        stop: watch::Receiver<bool>,
+    ) -> Result<(Client, Welcome), PeerError> {
+        let token = bus.token(&keys.peer_alive(&hello.peer)).await.map_err(PeerError::Bus)?;
+        let mut client = Client { bus, keys, hello, stop, _peer_token: token };
+        let welcome = client.say_hello().await?;
+        Ok((client, welcome))
+    }
+
+    /// Says hello again (after a coordinator restart, or when told it forgot us).
+    pub async fn say_hello(&mut self) -> Result<Welcome, PeerError> {
+        let key = self.keys.hello();
+        match self.request(&key, &Message::Hello(self.hello.clone())).await? {
+            Message::Welcome(w) => Ok(w),
+            other => Err(PeerError::Unexpected { request: "Hello", reply: other.kind() }),
+        }
+    }
+
+    /// This peer's id.
+    pub fn peer(&self) -> Id {
+        self.hello.peer
+    }
+
+    /// The bus, for transfers.
+    pub fn bus(&self) -> &Bus {
+        &self.bus
+    }
+
+    /// The key expressions of the sweep.
+    pub fn keys(&self) -> &Keys {
+        &self.keys
+    }
+
+    /// True once the peer was told to stop.
+    pub fn stopping(&self) -> bool {
+        *self.stop.borrow()
+    }
+
+    /// A receiver that turns true when the peer must stop.
+    pub fn stop_signal(&self) -> watch::Receiver<bool> {
+        self.stop.clone()
+    }
+
+    /// Asks for work. A refusal that says the coordinator does not know this peer (it restarted)
+    /// is answered by saying hello again.
+    pub async fn next_work(&mut self) -> Result<Work, PeerError> {
+        let key = self.keys.work();
+        let ask = Message::WorkRequest(WorkRequest { peer: self.hello.peer, role: self.hello.role });
+        loop {
+            match self.request(&key, &ask).await {
+                Ok(Message::Work(w)) => return Ok(w),
+                Ok(other) => {
+                    return Err(PeerError::Unexpected { request: "WorkRequest", reply: other.kind() });
+                }
+                Err(PeerError::Refused(reason)) if reason.contains("hello") => {
+                    tracing::info!(%reason, "coordinator does not know this peer; saying hello again");
+                    self.say_hello().await?;
+                }
+                Err(e) => return Err(e),
+            }
+        }
+    }
+
+    /// Sends a report about an attempt (finished, failed, evaluated) and waits for its `Ack`.
+    pub async fn report(&self, message: &Message) -> Result<(), PeerError> {
+        match self.request(&self.keys.report(), message).await? {
+            Message::Ack => Ok(()),
+            other => Err(PeerError::Unexpected { request: message.kind(), reply: other.kind() }),
+        }
+    }
+
+    /// Publishes progress (no reply: the next one supersedes a lost one).
+    pub async fn progress(&self, progress: Progress) {
+        let key = self.keys.progress(&progress.attempt);
+        if let Err(error) = self.bus.put(&key, &Message::Progress(progress)).await {
+            tracing::debug!(%error, "progress not sent");
+        }
+    }
+
+    /// Declares the liveliness token of an attempt; it lives until dropped.
+    pub async fn attempt_token(&self, attempt: &Attempt) -> Result<Token, PeerError> {
+        self.bus.token(&self.keys.attempt_alive(attempt)).await.map_err(PeerError::Bus)
+    }
+
+    /// Waits `pause`, or less if the peer is told to stop.
+    pub async fn pause(&self, pause: Duration) -> Result<(), PeerError> {
+        let mut stop = self.stop.clone();
+        tokio::select! {
+            _ = tokio::time::sleep(pause) => Ok(()),
+            _ = stopped(&mut stop) => Err(PeerError::Stopped),
+        }
+    }
+
+    /// One query, sent again while the coordinator does not answer (it may be restarting).
+    async fn request(&self, key: &str, message: &Message) -> Result<Message, PeerError> {
+        let mut warned = false;
+        loop {
+            match self.bus.query(key, message, REQUEST_TIMEOUT).await {
+                Ok(reply) => return Ok(reply),
+                Err(BusError::Refused { reason, .. }) => return Err(PeerError::Refused(reason)),
+                Err(e) if e.is_retryable() => {
+                    if !warned {
+                        tracing::warn!(%key, error = %e, "coordinator not answering; retrying");
+                        warned = true;
+                    }
+                    // A stopping peer still tries to deliver its last report, for a while.
+                    if self.stopping() && message_is_request_for_work(message) {
+                        return Err(PeerError::Stopped);
+                    }
+                    tokio::time::sleep(RETRY_PAUSE).await;
+                }
+                Err(e) => return Err(PeerError::Bus(e)),
+            }
+        }
+    }
+}
+
+fn message_is_request_for_work(message: &Message) -> bool {
+    matches!(message, Message::WorkRequest(_) | Message::Hello(_))
+}
+
+/// Resolves once `stop` turns true (or its sender is gone); holds no borrow across awaits, so
+/// it can sit in a `select!` of a `Send` future.
+pub async fn stopped(stop: &mut watch::Receiver<bool>) {
+    let _ = stop.wait_for(|s| *s).await;
+}

@@ -1,0 +1,36 @@
+#!/usr/bin/env bash
+# Outside reference check of the evaluator's scoring: a real inference run on synthetic-KITTI
+# scans is exported as SemanticKITTI .label files with the crate's own scores
+# (evaluator/examples/export_reference.rs), then reference/score.py recomputes every number with
+# numpy and scikit-learn and fails unless all agree to 1e-6.
+#
+# Usage: reference/run.sh [SCANS]   (default 3; REFERENCE_OUT=DIR keeps the export and fig3.png)
+#
+# The venv (reference/.venv, gitignored) is created and filled from requirements.txt on the
+# first run, and again only when requirements.txt changes; later runs reuse it.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+venv=reference/.venv
+req=reference/requirements.txt
+stamp="$venv/.requirements"
+if ! cmp -s "$req" "$stamp" 2>/dev/null || ! "$venv/bin/python" -c 'import numpy, sklearn' 2>/dev/null; then
+    echo "== reference: installing $req into $venv"
+    rm -rf "$venv"
+    python3 -m venv "$venv"
+    "$venv/bin/pip" install --quiet --disable-pip-version-check --no-input -r "$req"
+    cp "$req" "$stamp"
+fi
+
+if [[ -n "${REFERENCE_OUT:-}" ]]; then
+    out="$REFERENCE_OUT"
+    rm -rf "$out/sequences" "$out/scores.json"
+else
+    out="$(mktemp -d)"
+    trap 'rm -rf "$out"' EXIT
+fi
+
+echo "== reference: export from a real inference run"
+cargo run --quiet --locked -p evaluator --example export_reference -- "$out" "${1:-3}"
+echo "== reference: independent scoring"
+"$venv/bin/python" reference/score.py "$out"

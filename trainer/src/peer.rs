@@ -1,0 +1,252 @@
+//! The trainer peer: asks the coordinator for training work, trains each assignment on its own
+//! thread (resuming from the checkpoint the assignment names), streams progress, uploads every
+//! checkpoint, and reports the end of the attempt.
+//!
+//! Faults: a refused upload or report means the attempt was fenced (the coordinator gave the run
+//! to someone else), so training stops and nothing more is sent for it. When the peer is told to
+//! stop (SIGINT/SIGTERM in `sweep peer`), the running attempt checkpoints where it is, uploads
+//! that checkpoint, reports itself interrupted, and the peer leaves.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use protocol::peer::{Client, PeerError};
+use protocol::transfer::{self, TransferOptions};
+use protocol::{
+    Assignment, Attempt, CheckpointRef, Failure, FailureKind, LossTerm, Message, Progress,
+    RunFailed, RunFinished, Work,
+};
+use tokio::sync::mpsc;
+
+use crate::device::ComputeDevice;
+use crate::train::source::{Purpose, Source};
+use crate::train::{Checkpoint, TrainError, TrainEvent, TrainPlan, train};
+
+/// How a trainer peer works.
+#[derive(Clone, Debug)]
+pub struct TrainerOptions {
+    /// Where it computes.
+    pub device: ComputeDevice,
+    /// Where real datasets live (`<root>/<dataset name>`), unless the sweep names a path.
+    pub data_root: Option<PathBuf>,
+    /// Checkpoint transfer settings.
+    pub transfer: TransferOptions,
+    /// Progress is published at most this often (the last step is always published).
+    pub progress_every: Duration,
+}
+
+impl TrainerOptions {
+    /// CPU, no data root, default transfers, progress twice a second.
+    pub fn new(device: ComputeDevice) -> Self {
+        TrainerOptions {
+            device,
+            data_root: None,
+            transfer: TransferOptions::default(),
+            progress_every: Duration::from_millis(500),
+        }
+    }
+}
+
+/// What the training thread sends to the async side.
+enum FromTraining {
+    Progress(Progress),
+    Checkpoint { step: u64, bytes: Vec<u8> },
+    Done(Result<bool, TrainError>),
+}
+
+/// Serves training work until the coordinator says the sweep is finished or the peer is told to
+/// stop.
+pub async fn serve(client: &mut Client, opts: &TrainerOptions) -> Result<(), PeerError> {
+    loop {
+        if client.stopping() {
+            return Ok(());
+        }
+        match client.next_work().await {
+            Ok(Work::Train(assignment)) => train_attempt(client, assignment, opts).await,
+            Ok(Work::Idle { retry_after_ms }) => {
+                if client.pause(Duration::from_millis(retry_after_ms)).await.is_err() {
+                    return Ok(());
+                }
+            }
+            Ok(Work::Finished) => return Ok(()),
+            Ok(Work::Evaluate(task)) => {
+                tracing::warn!(attempt = ?task.attempt, "a trainer was sent evaluation work");
+                let _ = client.pause(Duration::from_secs(1)).await;
+            }
+            Err(PeerError::Stopped) => return Ok(()),
+            Err(e) => return Err(e),
+        }
+    }
+}
+
+fn failed(attempt: Attempt, kind: FailureKind, text: String) -> Message {
+    Message::RunFailed(RunFailed { attempt, failure: Failure { kind, text } })
+}
+
+async fn report(client: &Client, message: Message) {
+    // A stopping peer gives a dead coordinator a bounded time; the lease covers the rest.
+    let deadline = if client.stopping() { Duration::from_secs(15) } else { Duration::MAX };
+    match tokio::time::timeout(deadline, client.report(&message)).await {
+        Ok(Ok(())) => {}
+        Ok(Err(PeerError::Refused(reason))) => {
+            tracing::warn!(%reason, kind = message.kind(), "report refused (attempt fenced)");
+        }
+        Ok(Err(e)) => tracing::warn!(error = %e, kind = message.kind(), "report not delivered"),
+        Err(_) => tracing::warn!(kind = message.kind(), "report not delivered before shutdown"),
+    }
+}
+
+/// One training attempt, from its assignment to its report.
+async fn train_attempt(client: &Client, a: Assignment, opts: &TrainerOptions) {
+    let attempt = a.attempt;
+    let _token = match client.attempt_token(&attempt).await {
+        Ok(t) => t,
+        Err(e) => {
+            tracing::warn!(error = %e, "cannot declare the attempt's token");
+            return;
+        }
+    };
+    tracing::info!(run = %attempt.work, attempt = attempt.number, resume = ?a.resume.map(|r| r.step),
+        "training");
+    let plan = match TrainPlan::new(&a.spec) {
+        Ok(p) => p,
+        Err(e) => return report(client, failed(attempt, e.failure_kind(), e.to_string())).await,
+    };
+    let resume = match a.resume {
+        None => None,
+        Some(r) => match fetch_checkpoint(client, &r, &opts.transfer).await {
+            Ok(c) => Some(c),
+            Err(text) => {
+                return report(client, failed(attempt, FailureKind::Checkpoint, text)).await;
+            }
+        },
+    };
+    let device = match opts.device.burn() {
+        Ok(d) => d,
+        Err(text) => return report(client, failed(attempt, FailureKind::InvalidConfig, text)).await,
+    };
+    let cancel = Arc::new(AtomicBool::new(false));
+    let (tx, mut rx) = mpsc::unbounded_channel();
+    let worker = {
+        let (cancel, data_root, spec) = (Arc::clone(&cancel), opts.data_root.clone(), a.spec);
+        let every = opts.progress_every;
+        std::thread::Builder::new().name(format!("train-{}", attempt.work.short())).spawn(move || {
+            let result = (|| {
+                let source = Source::open(
+                    &spec.source,
+                    Purpose::Train,
+                    spec.data.train_scans,
+                    data_root.as_deref(),
+                )?;
+                let mut last = std::time::Instant::now() - every;
+                let outcome = train(
+                    &plan,
+                    Arc::new(source),
+                    resume.as_ref(),
+                    &device,
+                    &cancel,
+                    &mut |event| match event {
+                        TrainEvent::Started { .. } => {}
+                        TrainEvent::Step(r) => {
+                            if last.elapsed() >= every || r.step == r.total {
+                                last = std::time::Instant::now();
+                                let _ = tx.send(FromTraining::Progress(Progress {
+                                    attempt,
+                                    done: r.step,
+                                    total: r.total,
+                                    losses: r
+                                        .terms
+                                        .iter()
+                                        .map(|(n, v)| LossTerm { name: n.clone(), value: *v })
+                                        .chain([LossTerm { name: "total".into(), value: r.loss }])
+                                        .collect(),
+                                    lr: r.lr,
+                                    scans_per_s: r.scans_per_s,
+                                }));
+                            }
+                        }
+                        TrainEvent::Checkpoint(c) => {
+                            let _ = tx.send(FromTraining::Checkpoint {
+                                step: c.step,
+                                bytes: c.to_bytes(),
+                            });
+                        }
+                    },
+                )?;
+                Ok(outcome.cancelled)
+            })();
+            let _ = tx.send(FromTraining::Done(result));
+        })
+    };
+    let worker = match worker {
+        Ok(w) => w,
+        Err(e) => {
+            let text = format!("cannot start the training thread: {e}");
+            return report(client, failed(attempt, FailureKind::Internal, text)).await;
+        }
+    };
+    let mut stop = client.stop_signal();
+    let mut last_upload: Option<CheckpointRef> = None;
+    let mut fenced = false;
+    let result = loop {
+        let message = tokio::select! {
+            m = rx.recv() => m,
+            _ = protocol::peer::stopped(&mut stop), if !cancel.load(Ordering::Relaxed) => {
+                tracing::info!("stopping: checkpointing the running attempt");
+                cancel.store(true, Ordering::Relaxed);
+                continue;
+            }
+        };
+        match message {
+            None => break Err(TrainError::Checkpoint("the training thread vanished".into())),
+            Some(FromTraining::Progress(p)) if !fenced => client.progress(p).await,
+            Some(FromTraining::Progress(_)) => {}
+            Some(FromTraining::Checkpoint { step, bytes }) if !fenced => {
+                match transfer::upload(client.bus(), client.keys(), attempt, step, &bytes, &opts.transfer)
+                    .await
+                {
+                    Ok(r) => last_upload = Some(r),
+                    Err(e) => {
+                        // Refused: fenced. Anything else: the lease will tell; stop either way,
+                        // since a run whose checkpoints cannot be stored loses its work.
+                        tracing::warn!(error = %e, "checkpoint upload failed; abandoning the attempt");
+                        fenced = true;
+                        cancel.store(true, Ordering::Relaxed);
+                    }
+                }
+            }
+            Some(FromTraining::Checkpoint { .. }) => {}
+            Some(FromTraining::Done(r)) => break r,
+        }
+    };
+    let _ = worker.join();
+    if fenced {
+        return;
+    }
+    let message = match (result, last_upload) {
+        (Ok(false), Some(checkpoint)) => {
+            Message::RunFinished(RunFinished { attempt, checkpoint })
+        }
+        (Ok(false), None) => failed(attempt, FailureKind::Internal, "no final checkpoint".into()),
+        (Ok(true), at) => failed(
+            attempt,
+            FailureKind::Interrupted,
+            format!("peer stopping; checkpoint at step {}", at.map_or(0, |c| c.step)),
+        ),
+        (Err(e), _) => failed(attempt, e.failure_kind(), e.to_string()),
+    };
+    report(client, message).await;
+}
+
+async fn fetch_checkpoint(
+    client: &Client,
+    r: &CheckpointRef,
+    opts: &TransferOptions,
+) -> Result<Checkpoint, String> {
+    let bytes = transfer::fetch(client.bus(), client.keys(), r, opts)
+        .await
+        .map_err(|e| format!("cannot fetch the resume checkpoint: {e}"))?;
+    Checkpoint::from_bytes(&bytes).map_err(|e| format!("resume checkpoint {}: {e}", r.hash.hex()))
+}
