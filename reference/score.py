@@ -195,7 +195,8 @@ def self_test():
         assert scans == 1 and truth.tolist() == [1, 1, 0, 9, 7, 10], truth
         cm = matrix(truth, pred)
         assert cm.sum() == 5 and cm[0, 1] == 1 and cm[8, 9] == 1 and cm[9, 8] == 1
-        for way in (lambda r: scores_from_matrix(cm, r), lambda r: scores_from_points(truth, pred, r)):
+        ways = (lambda r: scores_from_matrix(cm, r), lambda r: scores_from_points(truth, pred, r))
+        for way in ways:
             full = way(RULES["all_classes"])
             # car 1/2, drivable 1, terrain and vegetation 0, the rest empty: 0.
             assert abs(full["miou"] - 1.5 / 10) < 1e-12, full

@@ -626,15 +626,19 @@ impl ArtifactStore {
     /// progress and files not named by a hash are left alone.
     pub fn prune(&mut self, keep: &[Sha256]) -> Result<Vec<Sha256>, ArtifactError> {
         let keep: HashSet<&Sha256> = keep.iter().collect();
+        let doomed: Vec<Sha256> =
+            self.list()?.into_iter().map(|(h, _)| h).filter(|h| !keep.contains(h)).collect();
+        self.remove(&doomed)
+    }
+
+    /// Deletes the named stored checkpoints (those present) and returns the hashes removed.
+    pub fn remove(&mut self, hashes: &[Sha256]) -> Result<Vec<Sha256>, ArtifactError> {
         let mut removed = Vec::new();
-        for (hash, _) in self.list()? {
-            if keep.contains(&hash) {
-                continue;
-            }
+        for &hash in hashes {
             let path = self.path(&hash);
             match fs::remove_file(&path) {
                 Ok(()) => {}
-                Err(e) if e.kind() == io::ErrorKind::NotFound => {}
+                Err(e) if e.kind() == io::ErrorKind::NotFound => continue,
                 Err(e) => return Err(io_error("remove", &path)(e)),
             }
             self.verified.remove(&hash);

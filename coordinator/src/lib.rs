@@ -4,6 +4,6 @@
 
 pub mod artifacts;
 pub mod scheduler;
+pub mod serve;
 pub mod spec;
 pub mod store;
-pub mod serve;

@@ -12,7 +12,9 @@ use std::path::PathBuf;
 use std::sync::{Arc, Mutex, PoisonError};
 use std::time::{Duration, Instant};
 
-use protocol::{Attempt, Bus, BusConfig, Id, Keys, Liveness, Message, Progress, Refusal, RefusalKind};
+use protocol::{
+    Attempt, Bus, BusConfig, Id, Keys, Liveness, Message, Progress, Refusal, RefusalKind,
+};
 use tokio::sync::{mpsc, watch};
 
 use crate::artifacts::{self, ArtifactStore, StoreConfig, StoredCheckpoint};
@@ -85,6 +87,10 @@ pub enum ServeError {
 /// The scheduler, its store, and the attempts whose uploads are admitted.
 struct Core {
     scheduler: Scheduler,
+    /// Checkpoints recorded per run, to prune the superseded ones once a run is trained.
+    checkpoints: std::collections::HashMap<Id, Vec<protocol::Sha256>>,
+    /// Superseded checkpoints the artifact store may delete.
+    superseded: Vec<protocol::Sha256>,
     store: Store,
     active: Arc<Mutex<HashSet<Attempt>>>,
     started: Instant,
@@ -147,6 +153,15 @@ impl Core {
                 Action::Persist(Record::AttemptEnded { attempt, .. }) => {
                     self.active.lock().unwrap_or_else(PoisonError::into_inner).remove(&attempt);
                 }
+                Action::Persist(Record::Checkpoint(c)) => {
+                    self.checkpoints.entry(c.run).or_default().push(c.checkpoint.hash);
+                }
+                // Retention: a trained run keeps its final checkpoint (the latest, and the one
+                // evaluated); the periodic ones only served resumption.
+                Action::Persist(Record::Trained { run, checkpoint }) => {
+                    let older = self.checkpoints.remove(&run).unwrap_or_default();
+                    self.superseded.extend(older.into_iter().filter(|h| *h != checkpoint.hash));
+                }
                 Action::Persist(_) => {}
                 Action::Log { level, kind, text } => {
                     match level {
@@ -186,10 +201,16 @@ pub async fn serve(
     let registered = store.register(sweep, &runs)?;
     let snapshot = store.load()?;
     let total = runs.len();
+    let mut known: std::collections::HashMap<Id, Vec<protocol::Sha256>> = Default::default();
+    for c in &snapshot.checkpoints {
+        known.entry(c.run).or_default().push(c.checkpoint.hash);
+    }
     let scheduler = Scheduler::restore(opts.scheduler.clone(), runs, snapshot)?;
     tracing::info!(added = registered.added, kept = registered.kept, "store opened");
     let active = Arc::new(Mutex::new(HashSet::new()));
     let mut core = Core {
+        checkpoints: known,
+        superseded: Vec::new(),
         scheduler,
         store,
         active: Arc::clone(&active),
@@ -202,7 +223,8 @@ pub async fn serve(
 
     let keys = Keys::new(&opts.namespace)?;
     let bus = Arc::new(Bus::open(&opts.bus).await?);
-    let artifacts = Arc::new(Mutex::new(ArtifactStore::open(&opts.run_dir, StoreConfig::default())?));
+    let artifacts =
+        Arc::new(Mutex::new(ArtifactStore::open(&opts.run_dir, StoreConfig::default())?));
     let (stored_tx, mut stored_rx) = mpsc::unbounded_channel::<StoredCheckpoint>();
     let artifact_task = {
         let (bus, keys, active) = (Arc::clone(&bus), keys.clone(), Arc::clone(&active));
@@ -301,6 +323,13 @@ pub async fn serve(
         };
         if let Err(e) = outcome {
             break Err(e);
+        }
+        if !core.superseded.is_empty() {
+            let doomed = std::mem::take(&mut core.superseded);
+            match artifacts.lock().unwrap_or_else(PoisonError::into_inner).remove(&doomed) {
+                Ok(removed) => tracing::debug!(removed = removed.len(), "pruned checkpoints"),
+                Err(error) => tracing::warn!(%error, "could not prune checkpoints"),
+            }
         }
     };
     artifact_task.abort();

@@ -38,12 +38,13 @@ fn bench(c: &mut Criterion) {
     g.sample_size(10)
         .sampling_mode(SamplingMode::Flat)
         .warm_up_time(Duration::from_secs(1))
-        .measurement_time(Duration::from_secs(8))
         .throughput(Throughput::Elements(points));
     for (name, depth, width) in
         [("minkunet18_w0.5", Depth::MinkUNet18, 0.5), ("minkunet14_w0.25", Depth::MinkUNet14, 0.25)]
     {
         let model = MinkUNetConfig::new(depth).with_width(width).init(&device).expect("valid");
+        // Ten flat samples of one iteration each fit these windows on 2 cores.
+        g.measurement_time(Duration::from_secs(if depth == Depth::MinkUNet18 { 15 } else { 5 }));
         g.bench_function(format!("{name}/2_kitti_scans"), |b| {
             b.iter(|| {
                 let run = infer(&model, &cfg, scans.len(), |i| Ok(scans[i].clone()), |_| {}, &stop)

@@ -6,7 +6,7 @@
 //! `cargo run -p evaluator --example export_reference -- OUT_DIR [SCANS]`
 //!
 //! The network is an untrained MinkUNet14 at width 0.25 (no checkpoints exist yet). Its head
-//! bias is then set, from one pass over the scans, to minus each class's mean logit, so that
+//! bias is then set, from one pass over the first scan, to minus each class's mean logit, so that
 //! every class is predicted somewhere and the POSS rule's vegetation→terrain merge is exercised:
 //! a check of the counting and the arithmetic, not of accuracy.
 

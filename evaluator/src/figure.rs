@@ -258,7 +258,7 @@ struct Panel {
 
 impl Panel {
     /// Pixel of a point: column from −y, row from −x.
-    fn to_px(&self, x: f32, y: f32) -> (i64, i64) {
+    fn pixel_of(&self, x: f32, y: f32) -> (i64, i64) {
         let s = self.size as f32 / (2.0 * self.r);
         let col = ((self.r - y) * s).floor() as i64;
         let row = ((self.r - x) * s).floor() as i64;
@@ -308,7 +308,7 @@ impl Canvas {
             let steps = (ring * px_per_m * 8.0) as usize + 16;
             for k in 0..steps {
                 let a = k as f32 / steps as f32 * std::f32::consts::TAU;
-                let (c, row) = panel.to_px(ring * a.cos(), ring * a.sin());
+                let (c, row) = panel.pixel_of(ring * a.cos(), ring * a.sin());
                 if panel.inside(c, row) {
                     self.put(c, row, RING);
                 }
@@ -319,7 +319,7 @@ impl Canvas {
 
     /// A `size`×`size` dot with its top-left at the point's pixel, clipped to the panel.
     fn dot(&mut self, panel: &Panel, p: [f32; 3], size: i64, c: [u8; 3]) {
-        let (col, row) = panel.to_px(p[0], p[1]);
+        let (col, row) = panel.pixel_of(p[0], p[1]);
         for dy in 0..size {
             for dx in 0..size {
                 if panel.inside(col + dx, row + dy) {
@@ -331,7 +331,7 @@ impl Canvas {
 
     /// A 3×3 dot centred on the point's pixel, clipped to the panel.
     fn centred_dot(&mut self, panel: &Panel, p: [f32; 3], c: [u8; 3]) {
-        let (col, row) = panel.to_px(p[0], p[1]);
+        let (col, row) = panel.pixel_of(p[0], p[1]);
         for dy in -1..=1 {
             for dx in -1..=1 {
                 if panel.inside(col + dx, row + dy) {
@@ -343,7 +343,7 @@ impl Canvas {
 
     /// The sensor: a white cross at the panel's centre.
     fn sensor(&mut self, panel: &Panel) {
-        let (c, row) = panel.to_px(0.0, 0.0);
+        let (c, row) = panel.pixel_of(0.0, 0.0);
         for d in -4..=4 {
             if panel.inside(c + d, row) {
                 self.put(c + d, row, TEXT);
@@ -460,8 +460,8 @@ mod tests {
         assert_eq!(pred_bar(1), 0, "no car predicted");
         assert_eq!(truth_bar(10), 0);
         // Each row's swatch shows its class colour.
-        for c in 1..=10 {
-            assert_eq!(img.pixel(MARGIN + 8, lay.row_y(c) + 12), CLASS_COLOURS[c]);
+        for (c, colour) in CLASS_COLOURS.iter().enumerate().skip(1) {
+            assert_eq!(img.pixel(MARGIN + 8, lay.row_y(c) + 12), *colour);
         }
         // The legend names are drawn: text pixels in the name column of every row.
         for c in 1..=10 {

@@ -105,10 +105,11 @@ async fn evaluate(
     let checkpoint = match cache {
         Some((hash, c)) if *hash == task.checkpoint.hash => Arc::clone(c),
         _ => {
-            let fetched = transfer::fetch(client.bus(), client.keys(), &task.checkpoint, &opts.transfer)
-                .await
-                .map_err(|e| e.to_string())
-                .and_then(|b| Checkpoint::from_bytes(&b).map_err(|e| e.to_string()));
+            let fetched =
+                transfer::fetch(client.bus(), client.keys(), &task.checkpoint, &opts.transfer)
+                    .await
+                    .map_err(|e| e.to_string())
+                    .and_then(|b| Checkpoint::from_bytes(&b).map_err(|e| e.to_string()));
             match fetched {
                 Ok(c) => {
                     let c = Arc::new(c);
@@ -124,12 +125,15 @@ async fn evaluate(
     let cancel = Arc::new(AtomicBool::new(false));
     let (tx, mut rx) = mpsc::unbounded_channel();
     let worker = {
-        let (cancel, data_root, device) = (Arc::clone(&cancel), opts.data_root.clone(), opts.device);
+        let (cancel, data_root, device) =
+            (Arc::clone(&cancel), opts.data_root.clone(), opts.device);
         let task = task.clone();
-        std::thread::Builder::new().name(format!("eval-{}", attempt.work.short())).spawn(move || {
-            let result = run_inference(&task, &checkpoint, device, data_root, &cancel, &tx);
-            let _ = tx.send(FromInference::Done(result));
-        })
+        std::thread::Builder::new().name(format!("eval-{}", attempt.work.short())).spawn(
+            move || {
+                let result = run_inference(&task, &checkpoint, device, data_root, &cancel, &tx);
+                let _ = tx.send(FromInference::Done(result));
+            },
+        )
     };
     if let Err(e) = worker {
         let text = format!("cannot start the inference thread: {e}");
@@ -171,10 +175,16 @@ fn run_inference(
 ) -> Result<(protocol::ConfusionMatrix, u64), (FailureKind, String)> {
     let device = device.burn().map_err(|t| (FailureKind::InvalidConfig, t))?;
     let net = checkpoint.network(&device).map_err(|e| (e.failure_kind(), e.to_string()))?;
-    let source = Source::open(&task.target, Purpose::Evaluate, task.spec.data.eval_scans, data_root.as_deref())
-        .map_err(|e| (FailureKind::Data, e.to_string()))?;
-    let cfg = InferConfig::new(dataset_of(&task.target), task.spec.model.voxel_size as f32, EVAL_BATCH)
-        .map_err(|e| (FailureKind::InvalidConfig, e.to_string()))?;
+    let source = Source::open(
+        &task.target,
+        Purpose::Evaluate,
+        task.spec.data.eval_scans,
+        data_root.as_deref(),
+    )
+    .map_err(|e| (FailureKind::Data, e.to_string()))?;
+    let cfg =
+        InferConfig::new(dataset_of(&task.target), task.spec.model.voxel_size as f32, EVAL_BATCH)
+            .map_err(|e| (FailureKind::InvalidConfig, e.to_string()))?;
     let attempt = task.attempt;
     let inference = infer(
         &net.unet,

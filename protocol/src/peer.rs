@@ -101,12 +101,16 @@ impl Client {
     /// is answered by saying hello again.
     pub async fn next_work(&mut self) -> Result<Work, PeerError> {
         let key = self.keys.work();
-        let ask = Message::WorkRequest(WorkRequest { peer: self.hello.peer, role: self.hello.role });
+        let ask =
+            Message::WorkRequest(WorkRequest { peer: self.hello.peer, role: self.hello.role });
         loop {
             match self.request(&key, &ask).await {
                 Ok(Message::Work(w)) => return Ok(w),
                 Ok(other) => {
-                    return Err(PeerError::Unexpected { request: "WorkRequest", reply: other.kind() });
+                    return Err(PeerError::Unexpected {
+                        request: "WorkRequest",
+                        reply: other.kind(),
+                    });
                 }
                 Err(PeerError::Refused(reason)) if reason.contains("hello") => {
                     tracing::info!(%reason, "coordinator does not know this peer; saying hello again");

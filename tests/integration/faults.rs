@@ -105,33 +105,41 @@ impl Cluster {
     fn coordinator(&self, name: &str, lease_ms: u64) -> Proc {
         let run_dir = self.run_dir();
         let lease = lease_ms.to_string();
-        Proc::spawn(name, self.dir.path(), &[
-            "run",
-            SWEEP,
-            "--run-dir",
-            run_dir.to_str().unwrap(),
-            "--no-local-peers",
-            "--listen",
-            &self.endpoint,
-            "--lease-ms",
-            &lease,
-            "--link-lease-ms",
-            "1000",
-        ])
+        Proc::spawn(
+            name,
+            self.dir.path(),
+            &[
+                "run",
+                SWEEP,
+                "--run-dir",
+                run_dir.to_str().unwrap(),
+                "--no-local-peers",
+                "--listen",
+                &self.endpoint,
+                "--lease-ms",
+                &lease,
+                "--link-lease-ms",
+                "1000",
+            ],
+        )
     }
 
     fn peer(&self, name: &str, role: &str) -> Proc {
-        Proc::spawn(name, self.dir.path(), &[
-            "peer",
-            "--role",
-            role,
-            "--connect",
-            &self.endpoint,
-            "--namespace",
-            "faults",
-            "--link-lease-ms",
-            "1000",
-        ])
+        Proc::spawn(
+            name,
+            self.dir.path(),
+            &[
+                "peer",
+                "--role",
+                role,
+                "--connect",
+                &self.endpoint,
+                "--namespace",
+                "faults",
+                "--link-lease-ms",
+                "1000",
+            ],
+        )
     }
 
     /// The store as it is now (it may be mid-write: WAL readers see the last commit).
@@ -155,12 +163,11 @@ fn reference() -> &'static Metrics {
     REFERENCE.get_or_init(|| {
         let c = Cluster::new();
         let run_dir = c.run_dir();
-        let mut p = Proc::spawn("reference", c.dir.path(), &[
-            "run",
-            SWEEP,
-            "--run-dir",
-            run_dir.to_str().unwrap(),
-        ]);
+        let mut p = Proc::spawn(
+            "reference",
+            c.dir.path(),
+            &["run", SWEEP, "--run-dir", run_dir.to_str().unwrap()],
+        );
         assert!(p.wait(LIMIT).success(), "reference sweep failed:\n{}", p.log());
         let s = c.snapshot().unwrap();
         assert!(s.runs.iter().all(|r| r.status == RunStatus::Done));

@@ -125,60 +125,67 @@ async fn train_attempt(client: &Client, a: Assignment, opts: &TrainerOptions) {
     };
     let device = match opts.device.burn() {
         Ok(d) => d,
-        Err(text) => return report(client, failed(attempt, FailureKind::InvalidConfig, text)).await,
+        Err(text) => {
+            return report(client, failed(attempt, FailureKind::InvalidConfig, text)).await;
+        }
     };
     let cancel = Arc::new(AtomicBool::new(false));
     let (tx, mut rx) = mpsc::unbounded_channel();
     let worker = {
         let (cancel, data_root, spec) = (Arc::clone(&cancel), opts.data_root.clone(), a.spec);
         let every = opts.progress_every;
-        std::thread::Builder::new().name(format!("train-{}", attempt.work.short())).spawn(move || {
-            let result = (|| {
-                let source = Source::open(
-                    &spec.source,
-                    Purpose::Train,
-                    spec.data.train_scans,
-                    data_root.as_deref(),
-                )?;
-                let mut last = std::time::Instant::now() - every;
-                let outcome = train(
-                    &plan,
-                    Arc::new(source),
-                    resume.as_ref(),
-                    &device,
-                    &cancel,
-                    &mut |event| match event {
-                        TrainEvent::Started { .. } => {}
-                        TrainEvent::Step(r) => {
-                            if last.elapsed() >= every || r.step == r.total {
-                                last = std::time::Instant::now();
-                                let _ = tx.send(FromTraining::Progress(Progress {
-                                    attempt,
-                                    done: r.step,
-                                    total: r.total,
-                                    losses: r
-                                        .terms
-                                        .iter()
-                                        .map(|(n, v)| LossTerm { name: n.clone(), value: *v })
-                                        .chain([LossTerm { name: "total".into(), value: r.loss }])
-                                        .collect(),
-                                    lr: r.lr,
-                                    scans_per_s: r.scans_per_s,
-                                }));
+        std::thread::Builder::new().name(format!("train-{}", attempt.work.short())).spawn(
+            move || {
+                let result = (|| {
+                    let source = Source::open(
+                        &spec.source,
+                        Purpose::Train,
+                        spec.data.train_scans,
+                        data_root.as_deref(),
+                    )?;
+                    let mut last = std::time::Instant::now() - every;
+                    let outcome = train(
+                        &plan,
+                        Arc::new(source),
+                        resume.as_ref(),
+                        &device,
+                        &cancel,
+                        &mut |event| match event {
+                            TrainEvent::Started { .. } => {}
+                            TrainEvent::Step(r) => {
+                                if last.elapsed() >= every || r.step == r.total {
+                                    last = std::time::Instant::now();
+                                    let _ = tx.send(FromTraining::Progress(Progress {
+                                        attempt,
+                                        done: r.step,
+                                        total: r.total,
+                                        losses: r
+                                            .terms
+                                            .iter()
+                                            .map(|(n, v)| LossTerm { name: n.clone(), value: *v })
+                                            .chain([LossTerm {
+                                                name: "total".into(),
+                                                value: r.loss,
+                                            }])
+                                            .collect(),
+                                        lr: r.lr,
+                                        scans_per_s: r.scans_per_s,
+                                    }));
+                                }
                             }
-                        }
-                        TrainEvent::Checkpoint(c) => {
-                            let _ = tx.send(FromTraining::Checkpoint {
-                                step: c.step,
-                                bytes: c.to_bytes(),
-                            });
-                        }
-                    },
-                )?;
-                Ok(outcome.cancelled)
-            })();
-            let _ = tx.send(FromTraining::Done(result));
-        })
+                            TrainEvent::Checkpoint(c) => {
+                                let _ = tx.send(FromTraining::Checkpoint {
+                                    step: c.step,
+                                    bytes: c.to_bytes(),
+                                });
+                            }
+                        },
+                    )?;
+                    Ok(outcome.cancelled)
+                })();
+                let _ = tx.send(FromTraining::Done(result));
+            },
+        )
     };
     let worker = match worker {
         Ok(w) => w,
@@ -204,8 +211,15 @@ async fn train_attempt(client: &Client, a: Assignment, opts: &TrainerOptions) {
             Some(FromTraining::Progress(p)) if !fenced => client.progress(p).await,
             Some(FromTraining::Progress(_)) => {}
             Some(FromTraining::Checkpoint { step, bytes }) if !fenced => {
-                match transfer::upload(client.bus(), client.keys(), attempt, step, &bytes, &opts.transfer)
-                    .await
+                match transfer::upload(
+                    client.bus(),
+                    client.keys(),
+                    attempt,
+                    step,
+                    &bytes,
+                    &opts.transfer,
+                )
+                .await
                 {
                     Ok(r) => last_upload = Some(r),
                     Err(e) => {
@@ -226,9 +240,7 @@ async fn train_attempt(client: &Client, a: Assignment, opts: &TrainerOptions) {
         return;
     }
     let message = match (result, last_upload) {
-        (Ok(false), Some(checkpoint)) => {
-            Message::RunFinished(RunFinished { attempt, checkpoint })
-        }
+        (Ok(false), Some(checkpoint)) => Message::RunFinished(RunFinished { attempt, checkpoint }),
         (Ok(false), None) => failed(attempt, FailureKind::Internal, "no final checkpoint".into()),
         (Ok(true), at) => failed(
             attempt,

@@ -130,7 +130,9 @@ pub fn default_run_dir(name: &str) -> PathBuf {
 fn parse_device(text: &str) -> Result<ComputeDevice> {
     let d = ComputeDevice::parse(text).map_err(anyhow::Error::msg)?;
     if !d.is_built() {
-        bail!("--device {text}: this binary was built without GPU support (cargo build --features gpu)");
+        bail!(
+            "--device {text}: this binary was built without GPU support (cargo build --features gpu)"
+        );
     }
     Ok(d)
 }
@@ -279,7 +281,15 @@ pub fn run(args: RunArgs, verbose: u8) -> Result<ExitCode> {
                 .chain(std::iter::repeat_n(Role::Evaluator, args.evaluators));
             for role in roles {
                 let datasets = datasets_under(None);
-                peers.push(spawn_peer(peer_bus.clone(), keys.clone(), role, device, None, datasets, stop.clone()));
+                peers.push(spawn_peer(
+                    peer_bus.clone(),
+                    keys.clone(),
+                    role,
+                    device,
+                    None,
+                    datasets,
+                    stop.clone(),
+                ));
             }
         }
         let counts = match early {
@@ -324,14 +334,18 @@ async fn show_progress(mut rx: mpsc::UnboundedReceiver<Notice>, total: usize) {
             .expect("invariant: valid template")
             .progress_chars("=> "),
     );
-    let attempt_style = ProgressStyle::with_template(
-        "{prefix:>8} [{bar:30}] {pos}/{len} {msg} eta {eta}",
-    )
-    .expect("invariant: valid template")
-    .progress_chars("=> ");
+    let attempt_style =
+        ProgressStyle::with_template("{prefix:>8} [{bar:30}] {pos}/{len} {msg} eta {eta}")
+            .expect("invariant: valid template")
+            .progress_chars("=> ");
     let mut bars: std::collections::HashMap<Attempt, ProgressBar> = Default::default();
     let counts_text = |c: &Counts| {
-        format!("{} training, {} evaluating, {} failed", c.training, c.trained + c.evaluating, c.failed)
+        format!(
+            "{} training, {} evaluating, {} failed",
+            c.training,
+            c.trained + c.evaluating,
+            c.failed
+        )
     };
     while let Some(notice) = rx.recv().await {
         match notice {
@@ -367,7 +381,12 @@ async fn show_progress(mut rx: mpsc::UnboundedReceiver<Notice>, total: usize) {
             }
             Notice::Log { level, kind, text } => {
                 let line = format!("{kind:>8}: {text}");
-                if level >= Level::Info && matches!(kind, "done" | "failed" | "fenced" | "trained" | "retry" | "lost" | "expired") {
+                if level >= Level::Info
+                    && matches!(
+                        kind,
+                        "done" | "failed" | "fenced" | "trained" | "retry" | "lost" | "expired"
+                    )
+                {
                     if tty {
                         multi.suspend(|| eprintln!("{line}"));
                     } else {
@@ -388,32 +407,59 @@ fn print_summary(run_dir: &Path, sweep: &spec::Sweep) -> Result<()> {
     let store = Store::open(run_dir)?;
     let snapshot = store.load()?;
     let targets: Vec<&str> = sweep.targets().iter().map(|t| t.name()).collect();
-    println!("{:<36} {:<10} {}  AM(K,N)  HM(K,N)  AM(all)  HM(all)", "run", "status", targets.iter().map(|t| format!("{:>8}", short_domain(t))).collect::<String>());
+    println!(
+        "{:<36} {:<10} {}  AM(K,N)  HM(K,N)  AM(all)  HM(all)",
+        "run",
+        "status",
+        targets.iter().map(|t| format!("{:>8}", short_domain(t))).collect::<String>()
+    );
     for run in sweep.runs() {
         let id = Id::from(run.id);
-        let status = snapshot.runs.iter().find(|r| r.id == id).map_or(RunStatus::Pending, |r| r.status);
+        let status =
+            snapshot.runs.iter().find(|r| r.id == id).map_or(RunStatus::Pending, |r| r.status);
         let mut mious = Vec::new();
         for (t, target) in run.spec.targets.iter().enumerate() {
             let m = snapshot.metrics.iter().find(|m| m.run == id && m.target_index == t as u32);
-            let score = m.and_then(|m| evaluator::Confusion::from_wire(&m.confusion).ok()).map(|c| {
-                let rule = if target.name().contains("poss") { evaluator::ScoringRule::Poss } else { evaluator::ScoringRule::AllClasses };
-                c.score(rule).miou * 100.0
-            });
+            let score =
+                m.and_then(|m| evaluator::Confusion::from_wire(&m.confusion).ok()).map(|c| {
+                    let rule = if target.name().contains("poss") {
+                        evaluator::ScoringRule::Poss
+                    } else {
+                        evaluator::ScoringRule::AllClasses
+                    };
+                    c.score(rule).miou * 100.0
+                });
             mious.push(score);
         }
-        let cells: String = mious.iter().map(|m| m.map_or(format!("{:>8}", "-"), |v| format!("{v:>8.2}"))).collect();
+        let cells: String = mious
+            .iter()
+            .map(|m| m.map_or(format!("{:>8}", "-"), |v| format!("{v:>8.2}")))
+            .collect();
         let kn: Vec<f64> = mious.iter().take(2).flatten().copied().collect();
         let all: Vec<f64> = mious.iter().flatten().copied().collect();
-        let mean = |v: &[f64]| evaluator::means(v).map_or(("-".to_string(), "-".to_string()), |m| (format!("{:.2}", m.am), format!("{:.2}", m.hm)));
+        let mean = |v: &[f64]| {
+            evaluator::means(v).map_or(("-".to_string(), "-".to_string()), |m| {
+                (format!("{:.2}", m.am), format!("{:.2}", m.hm))
+            })
+        };
         let (am, hm) = if kn.len() == 2 { mean(&kn) } else { ("-".into(), "-".into()) };
-        let (am_all, hm_all) = if all.len() == mious.len() { mean(&all) } else { ("-".into(), "-".into()) };
-        println!("{:<36} {:<10} {cells}  {am:>7}  {hm:>7}  {am_all:>7}  {hm_all:>7}", truncate(&run.label, 36), status.name());
+        let (am_all, hm_all) =
+            if all.len() == mious.len() { mean(&all) } else { ("-".into(), "-".into()) };
+        println!(
+            "{:<36} {:<10} {cells}  {am:>7}  {hm:>7}  {am_all:>7}  {hm_all:>7}",
+            truncate(&run.label, 36),
+            status.name()
+        );
     }
     Ok(())
 }
 
 fn truncate(s: &str, n: usize) -> String {
-    if s.chars().count() <= n { s.to_string() } else { s.chars().take(n - 1).chain(['…']).collect() }
+    if s.chars().count() <= n {
+        s.to_string()
+    } else {
+        s.chars().take(n - 1).chain(['…']).collect()
+    }
 }
 
 fn short_domain(name: &str) -> &'static str {
@@ -451,7 +497,15 @@ pub fn peer(args: PeerArgs, verbose: u8) -> Result<ExitCode> {
         let stop = stop_on_signals();
         let tasks: Vec<_> = (0..args.slots)
             .map(|_| {
-                spawn_peer(bus.clone(), keys.clone(), role, device, args.data_root.clone(), datasets.clone(), stop.clone())
+                spawn_peer(
+                    bus.clone(),
+                    keys.clone(),
+                    role,
+                    device,
+                    args.data_root.clone(),
+                    datasets.clone(),
+                    stop.clone(),
+                )
             })
             .collect();
         let mut failed = false;

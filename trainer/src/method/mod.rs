@@ -3,15 +3,78 @@
 //! An [`Objective`] is built once per run from its plan and the training set's class counts; each
 //! step it turns the network's outputs on a [`Batch`] into named loss terms and their weighted
 //! total. Recipes with state of their own (DISC's thresholds) save it through
-//! [`Objective::state`] into checkpoints.
+//! [`Objective::state`] into checkpoints. [`recipe`] resolves a spec into a [`Recipe`] and holds
+//! the switch rules ([`check_components`]); [`align`] says which voxels of two views pair up.
+//!
+//! **Views.** The weak batch holds the `B` scans (items `0..B`) and their sparse copies (items
+//! `B..2B`); the strong batch, when `components.polarmix` is on, holds the PolarMix view of each
+//! scan. Both go through the same network (shared weights) in two forward passes; batch norm
+//! normalises each pass by its own statistics. The loader builds no sparse copy of the PolarMix
+//! view, so DuNe's strong branch is the PolarMix view alone (the released code, too, mixes only
+//! the full scans). "Aligned" voxels are those of [`align`]: same scan and coordinate, own
+//! points only.
+//!
+//! **The recipes** (term names as in [`Terms::parts`]; α = `loss.sifc`, β = `loss.scc`):
+//!
+//! - Every recipe: `L_DGLSS = wce + α·sifc + β·scc` on the weak batch: `wce` the class-weighted
+//!   CE over all voxels of scans and copies, `sifc` on the bottleneck of each scan against its
+//!   copy, `scc` on the metric learner's features of every item (scans and copies).
+//! - `dglss`: L_DGLSS. With `polarmix` (the ablation's "DGLSS + PolarMix") the PolarMix view is
+//!   a second training view: `+ wce_strong`, the class-weighted CE on it. With `npn` ("DGLSS +
+//!   NPN"): `+ L_NPN` as for `npn`.
+//! - `npn`: `L_DGLSS + L_NPN`, `L_NPN = μ·nl + ν·ce + pen` (paper variant: candidates are the
+//!   given label and the confident predictions, μ = `loss.nl`, ν = `loss.pll`, confidence 0.7).
+//!   With `polarmix` it is computed on the strong branch, with the aligned weak-branch
+//!   predictions as extra candidates (and replaces `wce_strong`); without, on every voxel of the
+//!   weak batch, with the branch's own predictions only.
+//! - `tcl`: `L_DGLSS + tcl_ce + tcl_con` (the TCL module's weights): clean-weighted CE on the
+//!   second view's voxels and SupCon on (at most 512) aligned pairs of the last decoder features.
+//! - `disc`: `L_DGLSS + disc_clean + disc_hard + disc_correction` over the aligned pairs, keyed
+//!   by (scan key, the voxel's smallest point index) for the EMA thresholds, with the scan
+//!   voxel's label as the given label.
+//!
+//!   For both baselines the second view is the PolarMix view when `polarmix` is on (all its
+//!   voxels for TCL's CE), else the sparse copy (items `B..2B` of the weak pass: its voxels are
+//!   already in `wce`, so the baseline's CE weighs them again).
+//! - `dune` (the paper): `L_DGLSS + L_NPN + λ·fc`. L_NPN on the strong branch as for `npn`;
+//!   `fc` the dual-view consistency of the bottleneck voxels of the PolarMix view and the scan
+//!   that are aligned (all stride-1 children own points), kept where `components.branch`'s
+//!   pooled confidence exceeds `loss.fc_confidence`, λ = `loss.fc`. Switches: `polarmix` off →
+//!   no strong view: L_NPN on the weak batch and no `fc` (a `strong`/`weak` branch is then an
+//!   error); `npn` off → no L_NPN, and the PolarMix view (if any) gets `wce_strong` so that it
+//!   is still supervised; `branch: none` → no `fc`. With all three off it is `dglss`.
+//! - `dune-released`: the released code's effective loss: `L_DGLSS + L_NPN` on the strong
+//!   branch with NPN's released variant (candidate = the given label, μ = `loss.nl`, CE weight
+//!   0.5 against the given label, the clamped confidence penalty), no `fc` (commented out in the
+//!   released code, so `branch`, `loss.fc` and `loss.fc_confidence` are ignored), PolarMix as
+//!   `components.polarmix_variant` says (the loader's business).
+//!
+//! `total` is the weighted sum; each part is reported before weighting. NPN's weights are in
+//! its three parts' sum (`μ·nl + ν·ce + pen`).
+
+pub mod align;
+pub mod recipe;
 
 use burn::tensor::{Device, Tensor};
 
 use crate::data::NUM_CLASSES;
 use crate::data::batch::{Batch, VoxelBatch};
+use crate::loss::LossError;
+use crate::loss::consistency::{bottleneck_confidence, feature_consistency};
+use crate::loss::disc::{DiscState, disc_loss};
+use crate::loss::npn::{WeakView, npn_loss};
+use crate::loss::scc::scc_loss;
+use crate::loss::sifc::{SifcConfig, sifc_loss};
+use crate::loss::tcl::tcl_loss;
 use crate::loss::wce::{ClassCounts, weighted_cross_entropy};
 use crate::model::{MinkUNetOutput, NetMaps};
+use crate::sparse::SparseError;
 use crate::train::{Network, TrainError, TrainPlan};
+
+pub use recipe::{Baseline, ComponentProblem, Recipe, check_components, component_problems};
+
+/// The bottleneck level of MinkUNet (stride 16).
+const BOTTLENECK: usize = 4;
 
 /// A step's loss: the total to differentiate and each term as reported in progress events.
 #[derive(Clone, Debug)]
@@ -22,10 +85,25 @@ pub struct Terms {
     pub parts: Vec<(&'static str, Tensor<1>)>,
 }
 
+impl Terms {
+    fn new(device: &Device) -> Self {
+        Terms { total: Tensor::zeros([1], device), parts: Vec::new() }
+    }
+
+    /// Adds `weight · term` to the total and reports `term` as `name`.
+    fn add(&mut self, name: &'static str, term: Tensor<1>, weight: f64) {
+        self.total = self.total.clone() + term.clone() * weight;
+        self.parts.push((name, term));
+    }
+}
+
 /// The loss of one run's recipe.
 #[derive(Clone, Debug)]
 pub struct Objective {
     class_weights: [f64; NUM_CLASSES],
+    recipe: Recipe,
+    /// DISC's thresholds (`Some` exactly for DISC).
+    disc: Option<DiscState>,
 }
 
 /// Runs the network over one voxel batch.
@@ -43,42 +121,269 @@ pub fn forward(
     Ok((out, maps))
 }
 
-impl Objective {
-    /// The objective of `plan`'s method.
-    pub fn new(_plan: &TrainPlan, counts: &ClassCounts) -> Result<Objective, TrainError> {
-        Ok(Objective { class_weights: counts.weights() })
+/// A loss term that rejected its inputs: the batch and the network disagree, which no config
+/// can cause, so it is reported as an internal error naming the term.
+fn loss_error(term: &'static str) -> impl Fn(LossError) -> TrainError {
+    move |e| match e {
+        LossError::Config { .. } => TrainError::config("loss", format!("{term}: {e}")),
+        LossError::Corrupt { .. } => TrainError::Checkpoint(format!("{term}: {e}")),
+        _ => TrainError::Sparse(SparseError::Coords { op: term, detail: e.to_string() }),
+    }
+}
+
+/// One forward pass's outputs, split into the parts the terms use.
+struct Pass {
+    logits: Tensor<2>,
+    features: Tensor<2>,
+    bottleneck: Tensor<2>,
+    maps: NetMaps,
+}
+
+impl Pass {
+    fn run(net: &Network, batch: &VoxelBatch, device: &Device) -> Result<Pass, TrainError> {
+        let (out, maps) = forward(net, batch, device)?;
+        Ok(Pass {
+            logits: out.logits.into_feats(),
+            features: out.features.into_feats(),
+            bottleneck: out.bottleneck.into_feats(),
+            maps,
+        })
     }
 
-    /// The loss terms of one batch.
+    fn coords(&self, level: usize) -> &[crate::data::kernel_map::Coord] {
+        &self.maps.coords[level]
+    }
+}
+
+/// The second view of the baselines: logits, features and labels of its voxels, and its
+/// aligned pairs (view row, weak row).
+struct SecondView {
+    logits: Tensor<2>,
+    features: Tensor<2>,
+    labels: Vec<u8>,
+    pairs: Vec<(u32, u32)>,
+}
+
+impl Objective {
+    /// The objective of `plan`'s method; switch combinations the method cannot run are
+    /// [`TrainError::Config`] naming the field (see [`recipe`]).
+    pub fn new(plan: &TrainPlan, counts: &ClassCounts) -> Result<Objective, TrainError> {
+        let recipe = Recipe::new(&plan.spec)?;
+        if recipe.strong != plan.batch.polarmix.is_some() {
+            return Err(TrainError::config(
+                "components.polarmix",
+                "the batch plan and the recipe disagree on the PolarMix view",
+            ));
+        }
+        if plan.batch.sparsity.is_none() {
+            return Err(TrainError::config("batch", "every recipe needs the sparse copies"));
+        }
+        let disc = matches!(recipe.baseline, Some(Baseline::Disc(_))).then(DiscState::new);
+        Ok(Objective { class_weights: counts.weights(), recipe, disc })
+    }
+
+    /// The resolved recipe.
+    pub fn recipe(&self) -> &Recipe {
+        &self.recipe
+    }
+
+    /// The loss terms of one batch (DISC's thresholds move on by this batch).
     pub fn losses(
         &mut self,
         net: &Network,
         batch: &Batch,
         device: &Device,
     ) -> Result<Terms, TrainError> {
-        let (out, _maps) = forward(net, &batch.weak, device)?;
-        let wce = weighted_cross_entropy(
-            out.logits.into_feats(),
-            &batch.weak.labels,
-            &self.class_weights,
-        );
-        Ok(Terms { total: wce.clone(), parts: vec![("wce", wce)] })
+        let b = batch.scans.len();
+        let weak_b = &batch.weak;
+        if weak_b.items() != 2 * b || batch.ids.len() != b {
+            return Err(TrainError::config(
+                "batch",
+                format!(
+                    "{} weak items for {b} scans: the recipes need each scan's sparse copy",
+                    weak_b.items()
+                ),
+            ));
+        }
+        let strong_b = match (self.recipe.strong, &batch.strong) {
+            (true, Some(s)) if s.items() == b => Some(s),
+            (true, _) => {
+                return Err(TrainError::config(
+                    "components.polarmix",
+                    "the recipe needs one PolarMix view per scan; the batch has none or too few",
+                ));
+            }
+            (false, _) => None,
+        };
+        let r = self.recipe;
+        let mut terms = Terms::new(device);
+
+        let weak = Pass::run(net, weak_b, device)?;
+        let wce = weighted_cross_entropy(weak.logits.clone(), &weak_b.labels, &self.class_weights);
+        terms.add("wce", wce, 1.0);
+        let sifc =
+            sifc_loss(weak.bottleneck.clone(), weak.coords(BOTTLENECK), b, &SifcConfig::default())
+                .map_err(loss_error("sifc"))?;
+        terms.add("sifc", sifc, r.sifc);
+        let metric = net.metric.forward(weak.features.clone());
+        let scc =
+            scc_loss(metric, &weak_b.coords, &weak_b.labels, 2 * b).map_err(loss_error("scc"))?;
+        terms.add("scc", scc, r.scc);
+
+        let strong = match strong_b {
+            Some(s) => Some((Pass::run(net, s, device)?, s, align::own_voxels(s))),
+            None => None,
+        };
+        // Aligned stride-1 pairs (strong row, scan row), shared by NPN and the baselines.
+        let strong_pairs = strong
+            .as_ref()
+            .map(|(_, s, own)| align::aligned_pairs(&s.coords, 0, 0, &weak_b.coords, b, own));
+
+        if r.strong_ce
+            && let Some((pass, s, _)) = &strong
+        {
+            let ce = weighted_cross_entropy(pass.logits.clone(), &s.labels, &self.class_weights);
+            terms.add("wce_strong", ce, 1.0);
+        }
+
+        if let Some(cfg) = &r.npn {
+            let npn = match (&strong, &strong_pairs) {
+                (Some((pass, s, _)), Some(pairs)) => {
+                    let view = WeakView { logits: &weak.logits, pairs };
+                    npn_loss(pass.logits.clone(), &s.labels, Some(view), cfg)
+                }
+                _ => npn_loss(weak.logits.clone(), &weak_b.labels, None, cfg),
+            }
+            .map_err(loss_error("npn"))?;
+            terms.add("nl", npn.nl, cfg.mu);
+            terms.add("ce", npn.ce, cfg.nu);
+            terms.add("pen", npn.pen, 1.0);
+        }
+
+        if let (Some((lambda, cfg)), Some((pass, s, own))) = (&r.fc, &strong) {
+            let level = BOTTLENECK as u32;
+            let own16 = align::own_parents(&s.coords, own, pass.coords(BOTTLENECK), level)
+                .map_err(loss_error("fc"))?;
+            let pairs = align::aligned_pairs(
+                pass.coords(BOTTLENECK),
+                0,
+                0,
+                weak.coords(BOTTLENECK),
+                b,
+                &own16,
+            );
+            let cs = bottleneck_confidence(&pass.logits, &s.coords, pass.coords(BOTTLENECK), level)
+                .map_err(loss_error("fc"))?;
+            let cw =
+                bottleneck_confidence(&weak.logits, &weak_b.coords, weak.coords(BOTTLENECK), level)
+                    .map_err(loss_error("fc"))?;
+            let fc = feature_consistency(
+                pass.bottleneck.clone(),
+                weak.bottleneck.clone(),
+                &pairs,
+                &cs,
+                &cw,
+                cfg,
+            )
+            .map_err(loss_error("fc"))?;
+            terms.add("fc", fc, *lambda);
+        }
+
+        if let Some(baseline) = r.baseline {
+            let view = match (&strong, strong_pairs) {
+                (Some((pass, s, _)), Some(pairs)) => SecondView {
+                    logits: pass.logits.clone(),
+                    features: pass.features.clone(),
+                    labels: s.labels.clone(),
+                    pairs,
+                },
+                _ => sparse_copy_view(&weak, weak_b, b),
+            };
+            match baseline {
+                Baseline::Tcl(cfg) => {
+                    let t = tcl_loss(
+                        view.logits,
+                        &view.labels,
+                        view.features,
+                        weak.features.clone(),
+                        &view.pairs,
+                        &cfg,
+                    )
+                    .map_err(loss_error("tcl"))?;
+                    terms.add("tcl_ce", t.ce, 1.0);
+                    terms.add("tcl_con", t.contrastive, cfg.contrastive_weight);
+                }
+                Baseline::Disc(cfg) => {
+                    let state = self.disc.get_or_insert_with(DiscState::new);
+                    let keys: Vec<u64> = batch.ids.iter().map(|id| id.key()).collect();
+                    let rep = align::representative_points(weak_b);
+                    let point_keys = align::point_keys(&view.pairs, &weak_b.coords, &keys, &rep);
+                    let labels: Vec<u8> =
+                        view.pairs.iter().map(|&(_, w)| weak_b.labels[w as usize]).collect();
+                    let d = disc_loss(
+                        state,
+                        view.logits,
+                        weak.logits.clone(),
+                        &view.pairs,
+                        &labels,
+                        &point_keys,
+                        &cfg,
+                    )
+                    .map_err(loss_error("disc"))?;
+                    terms.add("disc_clean", d.clean, cfg.clean_weight);
+                    terms.add("disc_hard", d.hard, cfg.hard_weight);
+                    terms.add("disc_correction", d.correction, cfg.correction_weight);
+                }
+            }
+        }
+        Ok(terms)
     }
 
-    /// The recipe's own state, for checkpoints (empty when it has none).
+    /// The recipe's own state, for checkpoints: DISC's [`DiscState::to_bytes`], empty for the
+    /// recipes without state.
     pub fn state(&self) -> Vec<u8> {
-        Vec::new()
+        self.disc.as_ref().map(DiscState::to_bytes).unwrap_or_default()
     }
 
     /// Restores [`Objective::state`].
     pub fn load_state(&mut self, bytes: &[u8]) -> Result<(), TrainError> {
-        if bytes.is_empty() {
-            Ok(())
-        } else {
-            Err(TrainError::Checkpoint(format!(
-                "method state of {} bytes for a recipe without state",
-                bytes.len()
-            )))
+        match &mut self.disc {
+            Some(state) => {
+                *state = DiscState::from_bytes(bytes)
+                    .map_err(|e| TrainError::Checkpoint(format!("method state of `disc`: {e}")))?;
+                Ok(())
+            }
+            None if bytes.is_empty() => Ok(()),
+            None => Err(TrainError::Checkpoint(format!(
+                "method state of {} bytes for `{}`, a recipe without state",
+                bytes.len(),
+                self.recipe.method.name()
+            ))),
         }
     }
 }
+
+/// The sparse copies (weak items `B..2B`) as the baselines' second view: their rows of the
+/// weak pass, and their pairs with the scans.
+fn sparse_copy_view(weak: &Pass, batch: &VoxelBatch, b: usize) -> SecondView {
+    let start = batch.voxel_offsets[b];
+    let len = batch.coords.len() - start;
+    let own = vec![true; batch.coords.len()];
+    let pairs = align::aligned_pairs(&batch.coords, b as i32, start, &batch.coords, b, &own);
+    let rows = |t: &Tensor<2>| {
+        if len == 0 {
+            Tensor::zeros([0, t.dims()[1]], &t.device())
+        } else {
+            t.clone().narrow(0, start, len)
+        }
+    };
+    SecondView {
+        logits: rows(&weak.logits),
+        features: rows(&weak.features),
+        labels: batch.labels[start..].to_vec(),
+        pairs,
+    }
+}
+
+#[cfg(test)]
+mod tests;

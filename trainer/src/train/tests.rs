@@ -74,7 +74,10 @@ fn run(spec: &RunSpec, resume: Option<&Checkpoint>, cancel_after: Option<u64>) -
         TrainEvent::Step(r) => {
             losses.push(r.loss);
             lrs.push(r.lr);
-            assert_eq!(r.terms.iter().map(|(n, _)| n.as_str()).collect::<Vec<_>>(), ["wce"]);
+            assert_eq!(
+                r.terms.iter().map(|(n, _)| n.as_str()).collect::<Vec<_>>(),
+                ["wce", "sifc", "scc"]
+            );
             if Some(r.step) == cancel_after {
                 cancel.store(true, Ordering::Relaxed);
             }

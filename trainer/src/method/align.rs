@@ -1,0 +1,174 @@
+//! Which voxels of two views are "the same voxel" for the two-view terms (NPN's weak
+//! candidates, L_FC, TCL, DISC), and which point a voxel stands for across iterations (DISC's
+//! keys). Host-side index work on the data layer's batches; no tensors.
+//!
+//! **Aligned:** voxel `s` of view item `t` and voxel `w` of the scan (weak item `t`, never its
+//! sparse copy) with equal (x, y, z), where every point of `s` is one of scan `t`'s own points
+//! ([`Source::Own`]). PolarMix-swapped and pasted points belong to another scan, so a voxel
+//! holding any of them is left out: its content differs from the scan's voxel there. A sparse
+//! copy holds only own points, so every equal-coordinate pair of a copy is aligned.
+
+use crate::data::augment::Source;
+use crate::data::batch::VoxelBatch;
+use crate::data::kernel_map::Coord;
+use crate::loss::LossError;
+use crate::loss::disc::PointKey;
+use crate::loss::matching::{match_rows, parent_rows};
+
+/// Per voxel row of `b`: true when every point in it is its item's own point.
+pub fn own_voxels(b: &VoxelBatch) -> Vec<bool> {
+    let mut own = vec![true; b.coords.len()];
+    for (v, o) in b.point_to_voxel.iter().zip(&b.origins) {
+        if o.source != Source::Own {
+            own[*v as usize] = false;
+        }
+    }
+    own
+}
+
+/// Aligned pairs `(view row, scan row)` between item `view_item + t` of `view` and item `t` of
+/// `scan`, `t < items`, over coordinates `view_coords` / `scan_coords` (any one level), keeping
+/// the view rows that `own` marks; view rows are shifted by `-view_base` (so they index a slice
+/// of the view's rows starting at `view_base`).
+pub fn aligned_pairs(
+    view_coords: &[Coord],
+    view_item: i32,
+    view_base: usize,
+    scan_coords: &[Coord],
+    items: usize,
+    own: &[bool],
+) -> Vec<(u32, u32)> {
+    let mut out = Vec::new();
+    for t in 0..items as i32 {
+        for (a, b) in match_rows(view_coords, view_item + t, scan_coords, t) {
+            if own[a as usize] {
+                out.push((a - view_base as u32, b));
+            }
+        }
+    }
+    out
+}
+
+/// Per coarse voxel (level `level` coordinates `coarse`): true when all its level-0 children
+/// (`fine`, marked by `own_fine`) are own voxels.
+pub fn own_parents(
+    fine: &[Coord],
+    own_fine: &[bool],
+    coarse: &[Coord],
+    level: u32,
+) -> Result<Vec<bool>, LossError> {
+    let parents = parent_rows(fine, coarse, level)?;
+    let mut own = vec![true; coarse.len()];
+    for (p, &o) in parents.iter().zip(own_fine) {
+        if !o {
+            own[*p as usize] = false;
+        }
+    }
+    Ok(own)
+}
+
+/// Per voxel of `b`, the smallest source index of its points: the point the voxel stands for
+/// in DISC's per-point statistics. Together with the scan key it is stable across iterations
+/// as long as that point is the smallest of its voxel, which augmentation changes now and then:
+/// statistics are kept only for points that reappear.
+pub fn representative_points(b: &VoxelBatch) -> Vec<u32> {
+    let mut rep = vec![u32::MAX; b.coords.len()];
+    for (v, o) in b.point_to_voxel.iter().zip(&b.origins) {
+        let r = &mut rep[*v as usize];
+        *r = (*r).min(o.index);
+    }
+    rep
+}
+
+/// DISC's key of each pair's scan voxel: (the scan's key, its representative point).
+pub fn point_keys(
+    pairs: &[(u32, u32)],
+    scan_coords: &[Coord],
+    scan_keys: &[u64],
+    representatives: &[u32],
+) -> Vec<PointKey> {
+    pairs
+        .iter()
+        .map(|&(_, w)| {
+            let item = scan_coords[w as usize][0] as usize;
+            (scan_keys[item], representatives[w as usize])
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::data::augment::Origin;
+
+    fn origin(source: Source, index: u32) -> Origin {
+        Origin { source, index }
+    }
+
+    /// Weak: scan item 0 with voxels x = 0, 1, 2 (points 0..4), copy item 1 with x = 0, 2.
+    /// Strong: item 0 with x = 0 (own), 1 (own + pasted), 3 (partner).
+    fn batches() -> (VoxelBatch, VoxelBatch) {
+        let weak = VoxelBatch {
+            coords: vec![[0, 0, 0, 0], [0, 1, 0, 0], [0, 2, 0, 0], [1, 0, 0, 0], [1, 2, 0, 0]],
+            labels: vec![1, 2, 3, 1, 3],
+            counts: vec![2, 1, 1, 1, 1],
+            voxel_offsets: vec![0, 3, 5],
+            point_offsets: vec![0, 4, 6],
+            point_to_voxel: vec![0, 1, 0, 2, 3, 4],
+            point_labels: vec![1, 2, 1, 3, 1, 3],
+            origins: [3, 1, 2, 0, 2, 0].map(|i| origin(Source::Own, i)).to_vec(),
+            maps: None,
+        };
+        let strong = VoxelBatch {
+            coords: vec![[0, 0, 0, 0], [0, 1, 0, 0], [0, 3, 0, 0]],
+            labels: vec![1, 2, 4],
+            counts: vec![1, 2, 1],
+            voxel_offsets: vec![0, 3],
+            point_offsets: vec![0, 4],
+            point_to_voxel: vec![0, 1, 1, 2],
+            point_labels: vec![1, 2, 2, 4],
+            origins: vec![
+                origin(Source::Own, 2),
+                origin(Source::Own, 1),
+                origin(Source::Pasted(1), 7),
+                origin(Source::Partner, 5),
+            ],
+            maps: None,
+        };
+        (weak, strong)
+    }
+
+    #[test]
+    fn only_voxels_of_own_points_are_aligned() {
+        let (weak, strong) = batches();
+        let own = own_voxels(&strong);
+        assert_eq!(own, [true, false, false]);
+        // x = 0 aligns; x = 1 holds a pasted point; x = 3 has no scan voxel.
+        assert_eq!(aligned_pairs(&strong.coords, 0, 0, &weak.coords, 1, &own), [(0, 0)]);
+        // The sparse copy (item 1, rows from 3) against the scan: both of its voxels.
+        let own = own_voxels(&weak);
+        assert!(own.iter().all(|&o| o));
+        assert_eq!(aligned_pairs(&weak.coords, 1, 3, &weak.coords, 1, &own), [(0, 0), (1, 2)]);
+    }
+
+    #[test]
+    fn a_coarse_voxel_is_own_only_when_all_children_are() {
+        let (_, strong) = batches();
+        let own = own_voxels(&strong);
+        // At level 1, x = 0 and 1 share the parent 0; x = 3 has parent 1.
+        let coarse = [[0, 0, 0, 0], [0, 1, 0, 0]];
+        assert_eq!(own_parents(&strong.coords, &own, &coarse, 1).unwrap(), [false, false]);
+        let own = [true, true, false];
+        assert_eq!(own_parents(&strong.coords, &own, &coarse, 1).unwrap(), [true, false]);
+        assert!(own_parents(&strong.coords, &own, &coarse[..1], 1).is_err());
+    }
+
+    #[test]
+    fn keys_name_the_smallest_point_of_the_scan_voxel() {
+        let (weak, _) = batches();
+        assert_eq!(representative_points(&weak), [2, 1, 0, 2, 0]);
+        let rep = representative_points(&weak);
+        let keys = point_keys(&[(9, 0), (9, 2)], &weak.coords, &[77], &rep);
+        assert_eq!(keys, [(77, 2), (77, 0)]);
+    }
+}
