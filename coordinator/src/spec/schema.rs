@@ -92,7 +92,8 @@ pub enum KeyType {
 pub enum Default {
     /// The same for every profile.
     Fixed(Value),
-    /// One per profile: smoke, small, paper.
+    /// One per profile: smoke, small, paper. The `small` sizes were chosen by measurement so
+    /// the ablation sweep finishes in about 20 minutes on a 2-core box (BENCHMARKS.md).
     PerProfile([Value; 3]),
     /// `true` exactly when the run's method is one of these (the method's recipe includes it).
     MethodUses(&'static [Method]),
@@ -229,35 +230,35 @@ pub const KEYS: [KeyDef; KEY_COUNT] = [
         key: Key::Steps,
         name: "steps",
         ty: COUNT,
-        default: Default::PerProfile([Value::UInt(20), Value::UInt(400), Value::UInt(100_000)]),
+        default: Default::PerProfile([Value::UInt(20), Value::UInt(100), Value::UInt(100_000)]),
         doc: "optimisation steps",
     },
     KeyDef {
         key: Key::Batch,
         name: "batch",
         ty: U32_COUNT,
-        default: Default::PerProfile([Value::UInt(1), Value::UInt(2), Value::UInt(4)]),
+        default: Default::PerProfile([Value::UInt(1), Value::UInt(1), Value::UInt(4)]),
         doc: "scans per batch",
     },
     KeyDef {
         key: Key::CheckpointEvery,
         name: "checkpoint_every",
         ty: COUNT,
-        default: Default::PerProfile([Value::UInt(10), Value::UInt(100), Value::UInt(2000)]),
+        default: Default::PerProfile([Value::UInt(10), Value::UInt(25), Value::UInt(2000)]),
         doc: "save a checkpoint every this many steps",
     },
     KeyDef {
         key: Key::ModelArch,
         name: "model.arch",
         ty: KeyType::Enum(Arch::NAMES),
-        default: Default::PerProfile([Value::Enum(0), Value::Enum(1), Value::Enum(2)]),
+        default: Default::PerProfile([Value::Enum(0), Value::Enum(0), Value::Enum(2)]),
         doc: "backbone depth",
     },
     KeyDef {
         key: Key::ModelWidth,
         name: "model.width",
         ty: POSITIVE,
-        default: Default::PerProfile([Value::Float(0.25), Value::Float(0.5), Value::Float(1.0)]),
+        default: Default::PerProfile([Value::Float(0.25), Value::Float(0.25), Value::Float(1.0)]),
         doc: "multiplier on the paper's channel widths",
     },
     KeyDef {
@@ -320,7 +321,7 @@ pub const KEYS: [KeyDef; KEY_COUNT] = [
         key: Key::DataEvalScans,
         name: "data.eval_scans",
         ty: U32_SIZE,
-        default: Default::PerProfile([Value::UInt(4), Value::UInt(40), Value::UInt(0)]),
+        default: Default::PerProfile([Value::UInt(4), Value::UInt(10), Value::UInt(0)]),
         doc: "evaluation scans per target (0 = the whole split)",
     },
 ];
@@ -717,7 +718,7 @@ mod tests {
             .map(|k| show(p, k))
         };
         assert_eq!(row(Profile::Smoke), ["20", "1", "minkunet14", "0.25", "8", "4", "10"]);
-        assert_eq!(row(Profile::Small), ["400", "2", "minkunet18", "0.5", "200", "40", "100"]);
+        assert_eq!(row(Profile::Small), ["100", "1", "minkunet14", "0.25", "200", "10", "25"]);
         assert_eq!(row(Profile::Paper), ["100000", "4", "minkunet34", "1", "0", "0", "2000"]);
     }
 
@@ -771,6 +772,6 @@ mod tests {
         let table = key_table();
         assert_eq!(table.lines().count(), KEY_COUNT + 1);
         let steps = table.lines().find(|l| l.starts_with("steps ")).unwrap();
-        assert!(steps.contains("20 / 400 / 100000"), "{steps}");
+        assert!(steps.contains("20 / 100 / 100000"), "{steps}");
     }
 }

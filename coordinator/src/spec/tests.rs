@@ -221,12 +221,12 @@ overrides:
     assert_eq!(
         got,
         [
-            "dglss 0.1 none false false 400",
+            "dglss 0.1 none false false 100",
             "dglss 0.5 none false false 9",
-            "npn 0.1 none false true 400",
+            "npn 0.1 none false true 100",
             "npn 0.5 none false true 9",
-            "dune 0.1 strong true true 400",
-            "dune 0.5 weak true true 400",
+            "dune 0.1 strong true true 100",
+            "dune 0.5 weak true true 100",
         ]
     );
 }
@@ -316,12 +316,13 @@ fn dotted_and_nested_keys_are_the_same_keys() {
     assert_eq!(value(&a[0], Key::NoiseKind), "asymmetric");
 }
 
-/// Pinned once from this config; a change here means every stored run id changes.
+/// Pinned from this config (re-pinned when the small profile was sized); a change here means
+/// every stored run id changes.
 #[test]
 fn run_id_is_pinned() {
     let run = ok(ABLATION).runs().last().unwrap();
     assert_eq!(run.label, "10% DuNe");
-    assert_eq!(run.id.to_string(), "3e605c4e-7af0-5d6f-a3ad-5581116642a6");
+    assert_eq!(run.id.to_string(), "300ead42-93f0-5e77-8554-73b039296115");
     assert_eq!(run.id, run_id(&run.spec));
 }
 
@@ -403,9 +404,9 @@ fn run_id_changes_with_every_real_value() {
 #[test]
 fn duplicate_runs_are_kept_once_and_noted() {
     let sweep = ok(&format!(
-        "{HEAD}axes:\n  - cases:\n      - {{label: a, steps: 400}}\n      - {{label: b}}\n      - {{label: c, steps: 5}}\n"
+        "{HEAD}axes:\n  - cases:\n      - {{label: a, steps: 100}}\n      - {{label: b}}\n      - {{label: c, steps: 5}}\n"
     ));
-    // Case b resolves to the small profile's default steps (400): the same run as case a.
+    // Case b resolves to the small profile's default steps (100): the same run as case a.
     assert_eq!(sweep.grid_len(), 3);
     assert_eq!(sweep.len(), 2);
     assert_eq!(sweep.duplicates(), [Duplicate { index: 1, first: 0 }]);
