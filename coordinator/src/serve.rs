@@ -106,41 +106,36 @@ impl Core {
     /// Feeds one event, persists, and returns the reply (if the event asked for one).
     fn step(&mut self, event: Event) -> Result<Option<Message>, ServeError> {
         let now = self.now_ms();
-        let before = self.scheduler.counts();
         let actions = self.scheduler.step(now, event);
-        self.carry_out(now, actions, before)
+        self.carry_out(now, actions)
     }
 
     /// As [`Core::step`] for a message nobody waits on (a progress put): a refusal of a late
     /// one (it raced the attempt's final report) is routine, so its warning becomes debug.
     fn step_quietly(&mut self, event: Event) -> Result<(), ServeError> {
         let now = self.now_ms();
-        let before = self.scheduler.counts();
         let mut actions = self.scheduler.step(now, event);
         for a in &mut actions {
             if let Action::Log { level, .. } = a {
                 *level = Level::Debug;
             }
         }
-        self.carry_out(now, actions, before).map(|_| ())
+        self.carry_out(now, actions).map(|_| ())
     }
 
     fn tick(&mut self) -> Result<(), ServeError> {
         let now = self.now_ms();
-        let before = self.scheduler.counts();
         let actions = self.scheduler.tick(now);
-        self.carry_out(now, actions, before).map(|_| ())
+        self.carry_out(now, actions).map(|_| ())
     }
 
-    fn carry_out(
-        &mut self,
-        now: u64,
-        actions: Vec<Action>,
-        before: Counts,
-    ) -> Result<Option<Message>, ServeError> {
+    fn carry_out(&mut self, now: u64, actions: Vec<Action>) -> Result<Option<Message>, ServeError> {
         if actions.is_empty() {
             return Ok(None);
         }
+        // Counting runs costs O(runs): only after a step that changed a run's status.
+        let status_changed =
+            actions.iter().any(|a| matches!(a, Action::Persist(Record::RunState { .. })));
         // Persist before anything leaves this process.
         self.store.apply(now, &actions)?;
         let mut reply = None;
@@ -174,9 +169,8 @@ impl Core {
                 Action::SweepDone => self.done = true,
             }
         }
-        let after = self.scheduler.counts();
-        if after != before {
-            let _ = self.notices.send(Notice::Counts(after));
+        if status_changed {
+            let _ = self.notices.send(Notice::Counts(self.scheduler.counts()));
         }
         Ok(reply)
     }
@@ -257,6 +251,16 @@ pub async fn serve(
             break Ok(());
         }
         let outcome: Result<(), ServeError> = tokio::select! {
+            // Biased, stored-checkpoint notices first: the artifact store queues the notice
+            // before it acknowledges the last chunk, so a trainer's `RunFinished` (sent after
+            // that ack) must never be handled before the notice it depends on.
+            biased;
+            Some(s) = stored_rx.recv() => {
+                let path = artifacts.lock().unwrap_or_else(PoisonError::into_inner)
+                    .path(&s.checkpoint.hash).display().to_string();
+                core.step(Event::CheckpointStored { attempt: s.attempt, checkpoint: s.checkpoint, path })?;
+                Ok(())
+            }
             Some(r) = hello.next() => {
                 let reply = match r.message.clone() {
                     Message::Hello(h) => core.step(Event::Hello(h))?,
@@ -310,12 +314,6 @@ pub async fn serve(
                 if let Liveness::Gone(k) = l && let Some(p) = keys.parse_peer(&k) {
                     core.step(Event::PeerGone(p))?;
                 }
-                Ok(())
-            }
-            Some(s) = stored_rx.recv() => {
-                let path = artifacts.lock().unwrap_or_else(PoisonError::into_inner)
-                    .path(&s.checkpoint.hash).display().to_string();
-                core.step(Event::CheckpointStored { attempt: s.attempt, checkpoint: s.checkpoint, path })?;
                 Ok(())
             }
             _ = ticker.tick() => core.tick(),
