@@ -60,6 +60,13 @@ pub fn main() -> ExitCode {
     };
     match outcome {
         Ok(code) => code,
+        // A closed pipe (`sweep status | head`) is the reader's choice, not an error.
+        Err(error)
+            if error.downcast_ref::<std::io::Error>().map(std::io::Error::kind)
+                == Some(std::io::ErrorKind::BrokenPipe) =>
+        {
+            ExitCode::SUCCESS
+        }
         Err(error) => {
             eprintln!("error: {error:#}");
             ExitCode::FAILURE

@@ -5,7 +5,7 @@
 //! embedded default); `--listen` and `--no-local-peers` make it a head node for `sweep peer`
 //! processes on other machines.
 
-use std::io::IsTerminal;
+use std::io::{IsTerminal, Write};
 use std::net::TcpListener;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -404,15 +404,17 @@ async fn show_progress(mut rx: mpsc::UnboundedReceiver<Notice>, total: usize) {
 
 /// Per run: status and mIoU per target, with AM/HM over K+N and over all targets.
 fn print_summary(run_dir: &Path, sweep: &spec::Sweep) -> Result<()> {
+    let mut out = std::io::stdout().lock();
     let store = Store::open(run_dir)?;
     let snapshot = store.load()?;
     let targets: Vec<&str> = sweep.targets().iter().map(|t| t.name()).collect();
-    println!(
+    writeln!(
+        out,
         "{:<36} {:<10} {}  AM(K,N)  HM(K,N)  AM(all)  HM(all)",
         "run",
         "status",
         targets.iter().map(|t| format!("{:>8}", short_domain(t))).collect::<String>()
-    );
+    )?;
     for run in sweep.runs() {
         let id = Id::from(run.id);
         let status =
@@ -445,11 +447,12 @@ fn print_summary(run_dir: &Path, sweep: &spec::Sweep) -> Result<()> {
         let (am, hm) = if kn.len() == 2 { mean(&kn) } else { ("-".into(), "-".into()) };
         let (am_all, hm_all) =
             if all.len() == mious.len() { mean(&all) } else { ("-".into(), "-".into()) };
-        println!(
+        writeln!(
+            out,
             "{:<36} {:<10} {cells}  {am:>7}  {hm:>7}  {am_all:>7}  {hm_all:>7}",
             truncate(&run.label, 36),
             status.name()
-        );
+        )?;
     }
     Ok(())
 }
@@ -539,20 +542,27 @@ pub fn status(args: StatusArgs) -> Result<ExitCode> {
     }
     let store = Store::open(&dir)?;
     let snapshot = store.load()?;
+    let mut out = std::io::stdout().lock();
     let mut by_status = std::collections::BTreeMap::new();
     for r in &snapshot.runs {
         *by_status.entry(r.status.name()).or_insert(0usize) += 1;
     }
-    println!("{}: {} runs", dir.display(), snapshot.runs.len());
+    writeln!(out, "{}: {} runs", dir.display(), snapshot.runs.len())?;
     for s in RunStatus::ALL {
-        println!("  {:<11}{}", s.name(), by_status.get(s.name()).copied().unwrap_or(0));
+        writeln!(out, "  {:<11}{}", s.name(), by_status.get(s.name()).copied().unwrap_or(0))?;
     }
     let running = snapshot.attempts.iter().filter(|a| a.outcome.is_none()).count();
-    println!("attempts: {} in all, {} without an outcome", snapshot.attempts.len(), running);
-    println!("checkpoints: {}, metrics: {}", snapshot.checkpoints.len(), snapshot.metrics.len());
+    writeln!(out, "attempts: {} in all, {} without an outcome", snapshot.attempts.len(), running)?;
+    writeln!(
+        out,
+        "checkpoints: {}, metrics: {}",
+        snapshot.checkpoints.len(),
+        snapshot.metrics.len()
+    )?;
     for e in store.events(10)? {
-        println!("  {:>10} ms  {:<8} {}", e.at_ms, e.kind, e.text);
+        writeln!(out, "  {:>10} ms  {:<8} {}", e.at_ms, e.kind, e.text)?;
     }
+    drop(out);
     if let Some(sweep) = sweep {
         print_summary(&dir, &sweep)?;
     }
