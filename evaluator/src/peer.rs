@@ -94,13 +94,9 @@ async fn evaluate(
     cache: &mut Option<(Sha256, Arc<Checkpoint>)>,
 ) {
     let attempt = task.attempt;
-    let _token = match client.attempt_token(&attempt).await {
-        Ok(t) => t,
-        Err(e) => {
-            tracing::warn!(error = %e, "cannot declare the task's token");
-            return;
-        }
-    };
+    // No token per attempt: the peer's own liveliness token stands for every attempt it holds
+    // (a dead peer's attempts are fenced with it), and a new token key per attempt made Zenoh's
+    // key matching, and so every message, slower with each attempt a coordinator had seen.
     tracing::info!(run = %task.run, target = task.target.name(), "evaluating");
     let checkpoint = match cache {
         Some((hash, c)) if *hash == task.checkpoint.hash => Arc::clone(c),

@@ -101,13 +101,9 @@ async fn report(client: &Client, message: Message) {
 /// One training attempt, from its assignment to its report.
 async fn train_attempt(client: &Client, a: Assignment, opts: &TrainerOptions) {
     let attempt = a.attempt;
-    let _token = match client.attempt_token(&attempt).await {
-        Ok(t) => t,
-        Err(e) => {
-            tracing::warn!(error = %e, "cannot declare the attempt's token");
-            return;
-        }
-    };
+    // No token per attempt: the peer's own liveliness token stands for every attempt it holds
+    // (a dead peer's attempts are fenced with it), and a new token key per attempt made Zenoh's
+    // key matching, and so every message, slower with each attempt a coordinator had seen.
     tracing::info!(run = %attempt.work, attempt = attempt.number, resume = ?a.resume.map(|r| r.step),
         "training");
     let plan = match TrainPlan::new(&a.spec) {
