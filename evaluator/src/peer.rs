@@ -8,13 +8,10 @@
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::Duration;
 
-use protocol::peer::{Client, PeerError};
+use protocol::peer::{Client, PeerError, failed};
 use protocol::transfer::{self, TransferOptions};
-use protocol::{
-    Attempt, EvalResult, EvalTask, Failure, FailureKind, Message, Progress, RunFailed, Sha256, Work,
-};
+use protocol::{EvalResult, EvalTask, FailureKind, Message, Progress, Sha256, Work};
 use tokio::sync::mpsc;
 use trainer::device::ComputeDevice;
 use trainer::train::Checkpoint;
@@ -51,40 +48,12 @@ enum FromInference {
 /// Serves evaluation work until the sweep is finished or the peer is told to stop.
 pub async fn serve(client: &mut Client, opts: &EvaluatorOptions) -> Result<(), PeerError> {
     let mut cache: Option<(Sha256, Arc<Checkpoint>)> = None;
-    loop {
-        if client.stopping() {
-            return Ok(());
-        }
-        match client.next_work().await {
-            Ok(Work::Evaluate(task)) => evaluate(client, task, opts, &mut cache).await,
-            Ok(Work::Idle { retry_after_ms }) => {
-                if client.pause(Duration::from_millis(retry_after_ms)).await.is_err() {
-                    return Ok(());
-                }
-            }
-            Ok(Work::Finished) => return Ok(()),
-            Ok(Work::Train(a)) => {
-                tracing::warn!(attempt = ?a.attempt, "an evaluator was sent training work");
-                let _ = client.pause(Duration::from_secs(1)).await;
-            }
-            Err(PeerError::Stopped) => return Ok(()),
-            Err(e) => return Err(e),
+    while let Some(work) = client.next_task().await? {
+        if let Work::Evaluate(task) = work {
+            evaluate(client, task, opts, &mut cache).await;
         }
     }
-}
-
-fn failed(attempt: Attempt, kind: FailureKind, text: String) -> Message {
-    Message::RunFailed(RunFailed { attempt, failure: Failure { kind, text } })
-}
-
-async fn report(client: &Client, message: Message) {
-    match client.report(&message).await {
-        Ok(()) => {}
-        Err(PeerError::Refused(reason)) => {
-            tracing::warn!(%reason, kind = message.kind(), "report refused (task fenced)");
-        }
-        Err(e) => tracing::warn!(error = %e, kind = message.kind(), "report not delivered"),
-    }
+    Ok(())
 }
 
 async fn evaluate(
@@ -113,7 +82,7 @@ async fn evaluate(
                     c
                 }
                 Err(text) => {
-                    return report(client, failed(attempt, FailureKind::Checkpoint, text)).await;
+                    return client.deliver(&failed(attempt, FailureKind::Checkpoint, text)).await;
                 }
             }
         }
@@ -133,7 +102,7 @@ async fn evaluate(
     };
     if let Err(e) = worker {
         let text = format!("cannot start the inference thread: {e}");
-        return report(client, failed(attempt, FailureKind::Internal, text)).await;
+        return client.deliver(&failed(attempt, FailureKind::Internal, text)).await;
     }
     let mut stop = client.stop_signal();
     let result = loop {
@@ -158,7 +127,7 @@ async fn evaluate(
         }),
         Err((kind, text)) => failed(attempt, kind, text),
     };
-    report(client, message).await;
+    client.deliver(&message).await;
 }
 
 fn run_inference(

@@ -10,12 +10,17 @@ use tokio::sync::watch;
 
 use crate::bus::{Bus, BusError, Token};
 use crate::keys::Keys;
-use crate::message::{Attempt, Id, Message, PeerHello, Progress, Welcome, Work, WorkRequest};
+use crate::message::{
+    Attempt, Failure, FailureKind, Id, Message, PeerHello, Progress, Role, RunFailed, Welcome,
+    Work, WorkRequest,
+};
 
 /// How long one request waits for the coordinator before it is sent again.
 pub const REQUEST_TIMEOUT: Duration = Duration::from_secs(5);
 /// Pause between retries of a request the coordinator did not answer.
 pub const RETRY_PAUSE: Duration = Duration::from_millis(500);
+/// How long a stopping peer keeps trying to deliver its last report; the lease covers the rest.
+pub const LAST_REPORT_DEADLINE: Duration = Duration::from_secs(15);
 
 /// Why a peer request gave up.
 #[derive(Debug, thiserror::Error)]
@@ -121,6 +126,47 @@ impl Client {
         }
     }
 
+    /// The next piece of work this peer's role can do: `Idle` replies are waited out, work of
+    /// the other role is logged and skipped. `None` once the sweep is finished or the peer is
+    /// told to stop.
+    pub async fn next_task(&mut self) -> Result<Option<Work>, PeerError> {
+        loop {
+            if self.stopping() {
+                return Ok(None);
+            }
+            match self.next_work().await {
+                Ok(Work::Idle { retry_after_ms }) => {
+                    if self.pause(Duration::from_millis(retry_after_ms)).await.is_err() {
+                        return Ok(None);
+                    }
+                }
+                Ok(Work::Finished) | Err(PeerError::Stopped) => return Ok(None),
+                Ok(work) if fits(self.hello.role, &work) => return Ok(Some(work)),
+                Ok(work) => {
+                    tracing::warn!(role = ?self.hello.role, work = ?work_kind(&work),
+                        "sent work of the other role; skipping it");
+                    let _ = self.pause(Duration::from_secs(1)).await;
+                }
+                Err(e) => return Err(e),
+            }
+        }
+    }
+
+    /// Delivers a report about an attempt and logs what became of it: a refusal means the
+    /// attempt was fenced. A stopping peer gives an unreachable coordinator
+    /// [`LAST_REPORT_DEADLINE`], then leaves it to the lease.
+    pub async fn deliver(&self, message: &Message) {
+        let deadline = if self.stopping() { LAST_REPORT_DEADLINE } else { Duration::MAX };
+        match tokio::time::timeout(deadline, self.report(message)).await {
+            Ok(Ok(())) => {}
+            Ok(Err(PeerError::Refused(reason))) => {
+                tracing::warn!(%reason, kind = message.kind(), "report refused (attempt fenced)");
+            }
+            Ok(Err(e)) => tracing::warn!(error = %e, kind = message.kind(), "report not delivered"),
+            Err(_) => tracing::warn!(kind = message.kind(), "report not delivered before shutdown"),
+        }
+    }
+
     /// Sends a report about an attempt (finished, failed, evaluated) and waits for its `Ack`.
     pub async fn report(&self, message: &Message) -> Result<(), PeerError> {
         match self.request(&self.keys.report(), message).await? {
@@ -172,6 +218,25 @@ impl Client {
                 Err(e) => return Err(PeerError::Bus(e)),
             }
         }
+    }
+}
+
+/// The report of a failed attempt.
+pub fn failed(attempt: Attempt, kind: FailureKind, text: String) -> Message {
+    Message::RunFailed(RunFailed { attempt, failure: Failure { kind, text } })
+}
+
+/// Whether a peer of `role` can do `work`.
+fn fits(role: Role, work: &Work) -> bool {
+    matches!((role, work), (Role::Trainer, Work::Train(_)) | (Role::Evaluator, Work::Evaluate(_)))
+}
+
+fn work_kind(work: &Work) -> &'static str {
+    match work {
+        Work::Train(_) => "train",
+        Work::Evaluate(_) => "evaluate",
+        Work::Idle { .. } => "idle",
+        Work::Finished => "finished",
     }
 }
 

@@ -12,11 +12,10 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
-use protocol::peer::{Client, PeerError};
+use protocol::peer::{Client, PeerError, failed};
 use protocol::transfer::{self, TransferOptions};
 use protocol::{
-    Assignment, Attempt, CheckpointRef, Failure, FailureKind, LossTerm, Message, Progress,
-    RunFailed, RunFinished, Work,
+    Assignment, CheckpointRef, FailureKind, LossTerm, Message, Progress, RunFinished, Work,
 };
 use tokio::sync::mpsc;
 
@@ -59,43 +58,12 @@ enum FromTraining {
 /// Serves training work until the coordinator says the sweep is finished or the peer is told to
 /// stop.
 pub async fn serve(client: &mut Client, opts: &TrainerOptions) -> Result<(), PeerError> {
-    loop {
-        if client.stopping() {
-            return Ok(());
-        }
-        match client.next_work().await {
-            Ok(Work::Train(assignment)) => train_attempt(client, assignment, opts).await,
-            Ok(Work::Idle { retry_after_ms }) => {
-                if client.pause(Duration::from_millis(retry_after_ms)).await.is_err() {
-                    return Ok(());
-                }
-            }
-            Ok(Work::Finished) => return Ok(()),
-            Ok(Work::Evaluate(task)) => {
-                tracing::warn!(attempt = ?task.attempt, "a trainer was sent evaluation work");
-                let _ = client.pause(Duration::from_secs(1)).await;
-            }
-            Err(PeerError::Stopped) => return Ok(()),
-            Err(e) => return Err(e),
+    while let Some(work) = client.next_task().await? {
+        if let Work::Train(assignment) = work {
+            train_attempt(client, assignment, opts).await;
         }
     }
-}
-
-fn failed(attempt: Attempt, kind: FailureKind, text: String) -> Message {
-    Message::RunFailed(RunFailed { attempt, failure: Failure { kind, text } })
-}
-
-async fn report(client: &Client, message: Message) {
-    // A stopping peer gives a dead coordinator a bounded time; the lease covers the rest.
-    let deadline = if client.stopping() { Duration::from_secs(15) } else { Duration::MAX };
-    match tokio::time::timeout(deadline, client.report(&message)).await {
-        Ok(Ok(())) => {}
-        Ok(Err(PeerError::Refused(reason))) => {
-            tracing::warn!(%reason, kind = message.kind(), "report refused (attempt fenced)");
-        }
-        Ok(Err(e)) => tracing::warn!(error = %e, kind = message.kind(), "report not delivered"),
-        Err(_) => tracing::warn!(kind = message.kind(), "report not delivered before shutdown"),
-    }
+    Ok(())
 }
 
 /// One training attempt, from its assignment to its report.
@@ -108,21 +76,21 @@ async fn train_attempt(client: &Client, a: Assignment, opts: &TrainerOptions) {
         "training");
     let plan = match TrainPlan::new(&a.spec) {
         Ok(p) => p,
-        Err(e) => return report(client, failed(attempt, e.failure_kind(), e.to_string())).await,
+        Err(e) => return client.deliver(&failed(attempt, e.failure_kind(), e.to_string())).await,
     };
     let resume = match a.resume {
         None => None,
         Some(r) => match fetch_checkpoint(client, &r, &opts.transfer).await {
             Ok(c) => Some(c),
             Err(text) => {
-                return report(client, failed(attempt, FailureKind::Checkpoint, text)).await;
+                return client.deliver(&failed(attempt, FailureKind::Checkpoint, text)).await;
             }
         },
     };
     let device = match opts.device.burn() {
         Ok(d) => d,
         Err(text) => {
-            return report(client, failed(attempt, FailureKind::InvalidConfig, text)).await;
+            return client.deliver(&failed(attempt, FailureKind::InvalidConfig, text)).await;
         }
     };
     let cancel = Arc::new(AtomicBool::new(false));
@@ -187,7 +155,7 @@ async fn train_attempt(client: &Client, a: Assignment, opts: &TrainerOptions) {
         Ok(w) => w,
         Err(e) => {
             let text = format!("cannot start the training thread: {e}");
-            return report(client, failed(attempt, FailureKind::Internal, text)).await;
+            return client.deliver(&failed(attempt, FailureKind::Internal, text)).await;
         }
     };
     let mut stop = client.stop_signal();
@@ -245,7 +213,7 @@ async fn train_attempt(client: &Client, a: Assignment, opts: &TrainerOptions) {
         ),
         (Err(e), _) => failed(attempt, e.failure_kind(), e.to_string()),
     };
-    report(client, message).await;
+    client.deliver(&message).await;
 }
 
 async fn fetch_checkpoint(

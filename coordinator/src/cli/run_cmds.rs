@@ -164,14 +164,18 @@ fn stop_on_signals() -> watch::Receiver<bool> {
     rx
 }
 
-fn hello(role: Role, device: ComputeDevice) -> PeerHello {
+fn hello(
+    role: Role,
+    device: ComputeDevice,
+    datasets: Vec<protocol::run::RealDataset>,
+) -> PeerHello {
     PeerHello {
         peer: Id::random(),
         role,
         device: device.to_wire(),
         cores: std::thread::available_parallelism().map_or(1, |n| n.get() as u32),
         slots: 1,
-        datasets: protocol::run::RealDataset::ALL.to_vec(),
+        datasets,
         software: format!("sweep {}", env!("CARGO_PKG_VERSION")),
     }
 }
@@ -189,8 +193,7 @@ fn spawn_peer(
 ) -> tokio::task::JoinHandle<Result<()>> {
     tokio::spawn(async move {
         let bus = Bus::open(&bus).await.context("peer session")?;
-        let mut h = hello(role, device);
-        h.datasets = datasets;
+        let h = hello(role, device, datasets);
         let (mut client, welcome) = Client::connect(bus, keys, h, stop).await?;
         tracing::info!(sweep = %welcome.sweep, ?role, "peer joined");
         match role {

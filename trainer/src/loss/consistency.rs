@@ -161,14 +161,7 @@ mod tests {
     use super::*;
     use burn::tensor::{Device, TensorData};
 
-    fn value(t: Tensor<1>) -> f64 {
-        f64::from(t.into_scalar::<f32>())
-    }
-
-    fn feats(rows: &[[f32; 2]], device: &Device) -> Tensor<2> {
-        let v: Vec<f32> = rows.iter().flatten().copied().collect();
-        Tensor::from_data(TensorData::new(v, [rows.len(), 2]), device)
-    }
+    use crate::loss::host::{rows as feats, scalar as value};
 
     #[test]
     fn pooled_confidence_by_hand() {

@@ -23,6 +23,18 @@ pub(crate) fn matrix(v: Vec<f32>, rows: usize, cols: usize, device: &Device) -> 
     Tensor::from_data(TensorData::new(v, [rows, cols]), device)
 }
 
+/// A `[1]` loss as `f64`, for tests.
+#[cfg(test)]
+pub(crate) fn scalar(t: Tensor<1>) -> f64 {
+    f64::from(t.into_scalar::<f32>())
+}
+
+/// A `[rows, C]` feature matrix from rows, for tests.
+#[cfg(test)]
+pub(crate) fn rows<const C: usize>(rows: &[[f32; C]], device: &Device) -> Tensor<2> {
+    matrix(rows.iter().flatten().copied().collect(), rows.len(), C, device)
+}
+
 /// The `[1]` zero every loss returns when it has nothing to average.
 pub(crate) fn zero(device: &Device) -> Tensor<1> {
     Tensor::zeros([1], device)

@@ -105,16 +105,9 @@ fn shared_entries(counts: &[u32], items: usize) -> (Vec<f32>, usize) {
 mod tests {
     use super::*;
     use crate::data::IGNORE;
-    use burn::tensor::{Device, TensorData};
+    use burn::tensor::Device;
 
-    fn value(t: Tensor<1>) -> f64 {
-        f64::from(t.into_scalar::<f32>())
-    }
-
-    fn feats(rows: &[[f32; 2]], device: &Device) -> Tensor<2> {
-        let v: Vec<f32> = rows.iter().flatten().copied().collect();
-        Tensor::from_data(TensorData::new(v, [rows.len(), 2]), device)
-    }
+    use crate::loss::host::{rows as feats, scalar as value};
 
     /// Item 0: class 1 at [1, 0] twice, class 2 at [0, 2], an ignored voxel. Item 1: class 1 at
     /// [1, 1], class 2 at [0, 3], class 3 (absent from item 0) at [5, −5].

@@ -137,16 +137,9 @@ fn knn_term(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use burn::tensor::{Device, TensorData};
+    use burn::tensor::Device;
 
-    fn value(t: Tensor<1>) -> f64 {
-        f64::from(t.into_scalar::<f32>())
-    }
-
-    fn feats(rows: &[[f32; 2]], device: &Device) -> Tensor<2> {
-        let v: Vec<f32> = rows.iter().flatten().copied().collect();
-        Tensor::from_data(TensorData::new(v, [rows.len(), 2]), device)
-    }
+    use crate::loss::host::{rows as feats, scalar as value};
 
     /// One scan (item 0) of three voxels on the x axis and its copy (item 1) of two of them.
     fn batch() -> Vec<Coord> {

@@ -8,7 +8,8 @@
 use burn::tensor::activation::log_softmax;
 use burn::tensor::{Device, Int, Tensor, TensorData};
 
-use crate::data::{IGNORE, NUM_CLASSES};
+use super::host::column;
+use crate::data::NUM_CLASSES;
 
 /// Added to every frequency so that an absent class gets a large, finite weight.
 pub const FREQUENCY_FLOOR: f64 = 1e-3;
@@ -20,10 +21,8 @@ pub struct ClassCounts(pub [u64; NUM_CLASSES]);
 impl ClassCounts {
     /// Adds one label per voxel; ignore labels and labels above the class range are skipped.
     pub fn add(&mut self, labels: &[u8]) {
-        for &l in labels {
-            if l != IGNORE && usize::from(l) <= NUM_CLASSES {
-                self.0[usize::from(l) - 1] += 1;
-            }
+        for c in labels.iter().filter_map(|&l| column(l)) {
+            self.0[c] += 1;
         }
     }
 
@@ -51,9 +50,16 @@ pub fn targets_and_weights(
     let mut cols = Vec::with_capacity(n);
     let mut w = Vec::with_capacity(n);
     for &l in labels {
-        let valid = l != IGNORE && usize::from(l) <= NUM_CLASSES;
-        cols.push(if valid { i64::from(l) - 1 } else { 0 });
-        w.push(if valid { class_weights[usize::from(l) - 1] as f32 } else { 0.0 });
+        match column(l) {
+            Some(c) => {
+                cols.push(c as i64);
+                w.push(class_weights[c] as f32);
+            }
+            None => {
+                cols.push(0);
+                w.push(0.0);
+            }
+        }
     }
     (
         Tensor::from_data(TensorData::new(cols, [n]), device),
@@ -85,9 +91,8 @@ pub fn weighted_cross_entropy(
 mod tests {
     use super::*;
 
-    fn value(t: Tensor<1>) -> f64 {
-        f64::from(t.into_scalar::<f32>())
-    }
+    use crate::data::IGNORE;
+    use crate::loss::host::scalar as value;
 
     #[test]
     fn weights_follow_inverse_frequency_and_only_ratios_matter() {
