@@ -439,9 +439,34 @@ pub fn parse(text: &str) -> Result<Sweep, Vec<Diagnostic>> {
     expand::check(parts, diags)
 }
 
+/// [`parse`] of a file's bytes: bytes that are not UTF-8 are one problem at the line and column
+/// of the first bad byte.
+pub fn parse_bytes(bytes: &[u8]) -> Result<Sweep, Vec<Diagnostic>> {
+    match std::str::from_utf8(bytes) {
+        Ok(text) => parse(text),
+        Err(error) => {
+            let at = error.valid_up_to();
+            // The bytes before the error are valid UTF-8 by definition.
+            let before = std::str::from_utf8(&bytes[..at]).unwrap_or_default();
+            let line = before.matches('\n').count() + 1;
+            let col = before.rsplit('\n').next().map_or(0, |l| l.chars().count()) + 1;
+            let pos = Pos::new(
+                u32::try_from(line).unwrap_or(u32::MAX),
+                u32::try_from(col).unwrap_or(u32::MAX),
+            );
+            let message = format!(
+                "the file is not UTF-8 text: byte 0x{:02x} cannot be read here; save it as UTF-8",
+                bytes[at]
+            );
+            Err(vec![Diagnostic::error(pos, "", message)])
+        }
+    }
+}
+
 /// Reads and parses a sweep file.
 pub fn load(path: &Path) -> Result<Sweep, SpecError> {
-    let text = std::fs::read_to_string(path)
-        .map_err(|source| SpecError::Read { path: path.to_owned(), source })?;
-    parse(&text).map_err(|diagnostics| SpecError::Invalid { path: path.to_owned(), diagnostics })
+    let bytes =
+        std::fs::read(path).map_err(|source| SpecError::Read { path: path.to_owned(), source })?;
+    parse_bytes(&bytes)
+        .map_err(|diagnostics| SpecError::Invalid { path: path.to_owned(), diagnostics })
 }

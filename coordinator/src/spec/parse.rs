@@ -136,8 +136,9 @@ pub(crate) fn value(def: &KeyDef, node: &Node, ranged: bool) -> Result<Value, St
         (KeyType::UInt(min, max), Kind::Int(_) | Kind::Float(_)) => {
             let (shown, whole): (String, Option<i128>) = match node.kind {
                 Kind::Int(i) => (i.to_string(), Some(i128::from(i))),
-                // 1e5 is a float in YAML but a fine step count.
-                Kind::Float(x) if x.is_finite() && x.fract() == 0.0 && x.abs() < 1.9e19 => {
+                // 1e5 is a float in YAML but a fine step count. A whole float too large for
+                // i128 saturates, so 1e26 is refused by the range check, not as a fraction.
+                Kind::Float(x) if x.is_finite() && x.fract() == 0.0 => {
                     (x.to_string(), Some(x as i128))
                 }
                 Kind::Float(x) => (x.to_string(), None),

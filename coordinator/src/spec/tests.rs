@@ -530,6 +530,11 @@ fn wrong_types() {
         ],
     );
     check("base: {steps: 2.5}\n", &["4:15: base.steps: expected a whole number, found `2.5`"]);
+    // Whole but too large (found by the malformed corpus): a range error, not "not whole".
+    check(
+        "base: {steps: 1e26}\n",
+        &["4:15: base.steps: must be an integer >= 1, found 100000000000000000000000000"],
+    );
     check(
         "base: {noise: 0.1}\n",
         &[
@@ -898,4 +903,26 @@ fn every_shipped_run_is_a_valid_training_plan_and_recipe() {
             assert_eq!(plan.batch.polarmix.is_some(), s.components.polarmix);
         }
     }
+}
+
+/// Found by the malformed corpus: bytes that are not UTF-8 were an I/O error without a position.
+#[test]
+fn bytes_that_are_not_utf8_are_a_problem_at_their_position() {
+    let problems = |bytes: &[u8]| -> Vec<String> {
+        parse_bytes(bytes).expect_err("not UTF-8").iter().map(ToString::to_string).collect()
+    };
+    assert_eq!(
+        problems(b"name: ok\nprofile: sm\xc3\xa9\xe9\n"),
+        ["2:13: the file is not UTF-8 text: byte 0xe9 cannot be read here; save it as UTF-8"]
+    );
+    // A UTF-16 file starts with its byte-order mark.
+    assert_eq!(
+        problems(b"\xff\xfen\x00"),
+        ["1:1: the file is not UTF-8 text: byte 0xff cannot be read here; save it as UTF-8"]
+    );
+    // A sequence cut short by the end of the file.
+    assert_eq!(
+        problems(b"name: \xe2\x88"),
+        ["1:7: the file is not UTF-8 text: byte 0xe2 cannot be read here; save it as UTF-8"]
+    );
 }

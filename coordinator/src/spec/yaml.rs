@@ -64,14 +64,36 @@ impl Node {
     }
 }
 
-fn pos_of(marker: Marker) -> Pos {
-    let line = u32::try_from(marker.line()).unwrap_or(u32::MAX);
-    let col = u32::try_from(marker.col() + 1).unwrap_or(u32::MAX);
-    Pos::new(line.max(1), col)
+/// The width in characters of each line of the text, to keep positions inside it: at the end of
+/// a file without a final newline the scanner's marker sits on the line after the last one.
+struct Lines(Vec<u32>);
+
+impl Lines {
+    fn of(text: &str) -> Self {
+        Lines(
+            text.split('\n')
+                .map(|l| u32::try_from(l.chars().count()).unwrap_or(u32::MAX))
+                .collect(),
+        )
+    }
+
+    /// The marker's 1-based position, or the end of the text for a marker past it.
+    fn pos(&self, marker: Marker) -> Pos {
+        let line = u32::try_from(marker.line()).unwrap_or(u32::MAX).max(1);
+        let col = u32::try_from(marker.col() + 1).unwrap_or(u32::MAX);
+        match usize::try_from(line - 1).ok().and_then(|i| self.0.get(i)) {
+            Some(&width) => Pos::new(line, col.min(width.saturating_add(1))),
+            None => {
+                let last = u32::try_from(self.0.len()).unwrap_or(u32::MAX);
+                Pos::new(last, self.0.last().map_or(0, |w| w.saturating_add(1)).max(1))
+            }
+        }
+    }
 }
 
-fn syntax_error(error: &ScanError) -> Diagnostic {
-    Diagnostic::error(pos_of(*error.marker()), "", format!("YAML syntax error: {}", error.info()))
+fn syntax_error(error: &ScanError, lines: &Lines) -> Diagnostic {
+    let message = format!("YAML syntax error: {}", error.info());
+    Diagnostic::error(lines.pos(*error.marker()), "", message)
 }
 
 enum Frame {
@@ -83,6 +105,7 @@ enum Frame {
 /// error ends parsing: the parser cannot resynchronise after it.
 pub(crate) fn parse(text: &str) -> Result<Option<Node>, Diagnostic> {
     let mut parser = Parser::new_from_str(text);
+    let lines = Lines::of(text);
     let mut stack: Vec<Frame> = Vec::new();
     let mut anchors: HashMap<usize, Node> = HashMap::new();
     let mut alias_budget = MAX_ALIAS_NODES;
@@ -90,8 +113,8 @@ pub(crate) fn parse(text: &str) -> Result<Option<Node>, Diagnostic> {
     let mut documents = 0usize;
 
     while let Some(event) = parser.next_event() {
-        let (event, span): (Event<'_>, Span) = event.map_err(|e| syntax_error(&e))?;
-        let pos = pos_of(span.start);
+        let (event, span): (Event<'_>, Span) = event.map_err(|e| syntax_error(&e, &lines))?;
+        let pos = lines.pos(span.start);
         let done = match event {
             Event::StreamStart | Event::StreamEnd | Event::DocumentEnd | Event::Nothing => None,
             Event::DocumentStart(_) => {
@@ -243,6 +266,12 @@ mod tests {
         assert_eq!(error.pos.line, 2);
         let error = parse("a: 1\n b: 2\n").unwrap_err();
         assert_eq!(error.pos, Pos::new(2, 3), "{error}");
+        // Found by the fuzzer: at the end of a file without a final newline the scanner points
+        // at the line after the last one; the position is the end of the text instead.
+        let error = parse("a: b\nc: {d: e").unwrap_err();
+        assert_eq!(error.pos, Pos::new(2, 9), "{error}");
+        let error = parse("a: b\nc: [d").unwrap_err();
+        assert_eq!(error.pos, Pos::new(2, 6), "{error}");
     }
 
     #[test]

@@ -1,0 +1,4 @@
+name: ../escape
+profile: smoke
+source: synthetic-kitti
+targets: [synthetic-kitti]

@@ -1,0 +1,5 @@
+﻿name: bom
+profile: smoke
+source: synthetic-kitti
+targets: [synthetic-kitti]
+base: {steps: 0}

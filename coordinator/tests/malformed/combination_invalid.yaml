@@ -1,0 +1,7 @@
+name: bad
+profile: smoke
+source: synthetic-kitti
+targets: [synthetic-kitti]
+axes:
+  - cases:
+      - {method: dglss, branch: strong}

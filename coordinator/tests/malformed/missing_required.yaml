@@ -1,0 +1,4 @@
+profile: smoke
+axes:
+  - cases:
+      - {label: only}

@@ -1,0 +1,2 @@
+name: café
+profile: smoke

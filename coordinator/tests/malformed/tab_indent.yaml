@@ -1,0 +1,6 @@
+name: bad
+profile: smoke
+source: synthetic-kitti
+targets: [synthetic-kitti]
+base:
+	method: dune

@@ -1,0 +1,4 @@
+name: bad
+profile: smoke
+source: synthetic-kiti
+targets: [synthetic-kitti, {dataset: waymo}]

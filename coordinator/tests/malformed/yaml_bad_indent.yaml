@@ -1,0 +1,4 @@
+name: bad
+profile: smoke
+  source: synthetic-kitti
+targets: [synthetic-kitti]
