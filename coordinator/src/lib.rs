@@ -3,6 +3,7 @@
 //! command line lives beside this library in `src/cli`.
 
 pub mod artifacts;
+pub mod report;
 pub mod scheduler;
 pub mod serve;
 pub mod spec;

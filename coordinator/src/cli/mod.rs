@@ -6,6 +6,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 mod data_cmds;
+mod report_cmds;
 mod run_cmds;
 mod spec_cmds;
 
@@ -37,6 +38,8 @@ enum Command {
     Peer(run_cmds::PeerArgs),
     /// Show where a sweep stands, from its store.
     Status(run_cmds::StatusArgs),
+    /// The paper's tables, charts and an HTML page from a sweep's store.
+    Report(report_cmds::ReportArgs),
 }
 
 /// Parses the command line, runs the subcommand and turns its outcome into an exit code.
@@ -54,6 +57,7 @@ pub fn main() -> ExitCode {
                 Command::Expand(args) => spec_cmds::expand(&args),
                 Command::Data(command) => data_cmds::run(command),
                 Command::Status(args) => run_cmds::status(args),
+                Command::Report(args) => report_cmds::report(&args),
                 Command::Run(_) | Command::Peer(_) => unreachable!("handled above"),
             }
         }

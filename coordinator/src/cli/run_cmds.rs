@@ -223,10 +223,22 @@ fn datasets_under(root: Option<&Path>) -> Vec<protocol::run::RealDataset> {
 
 /// `sweep run FILE`.
 pub fn run(args: RunArgs, verbose: u8) -> Result<ExitCode> {
-    let sweep = spec::load(&args.file).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let bytes = std::fs::read(&args.file)
+        .with_context(|| format!("cannot read sweep file {}", args.file.display()))?;
+    let sweep = spec::parse_bytes(&bytes)
+        .map_err(|diagnostics| spec::SpecError::Invalid { path: args.file.clone(), diagnostics })
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    // It parsed, so it is UTF-8.
+    let text = String::from_utf8_lossy(&bytes);
     let run_dir = args.run_dir.clone().unwrap_or_else(|| default_run_dir(sweep.name()));
     std::fs::create_dir_all(&run_dir)
         .with_context(|| format!("cannot create the run directory {}", run_dir.display()))?;
+    // The store keeps the file, so `sweep report DIR` needs nothing else.
+    Store::open(&run_dir)?.record_sweep_file(
+        sweep.name(),
+        &args.file.display().to_string(),
+        &text,
+    )?;
     super::init_logging(verbose, Some(&run_dir.join("sweep.log")));
     let device = parse_device(&args.device)?;
     let runs: Vec<spec::Run> = sweep.runs().collect();
@@ -319,7 +331,14 @@ pub fn run(args: RunArgs, verbose: u8) -> Result<ExitCode> {
         counts.pending + counts.training + counts.trained + counts.evaluating,
         run_dir.join("sweep.db").display()
     );
-    print_summary(&run_dir, &sweep)?;
+    let out = run_dir.join("report");
+    super::report_cmds::write_and_print(
+        &run_dir,
+        &sweep,
+        &out,
+        super::report_cmds::Format::Text,
+        coordinator::report::Options::default(),
+    )?;
     Ok(if counts.failed > 0 { ExitCode::FAILURE } else { ExitCode::SUCCESS })
 }
 
@@ -403,78 +422,6 @@ async fn show_progress(mut rx: mpsc::UnboundedReceiver<Notice>, total: usize) {
         b.finish_and_clear();
     }
     sweep_bar.finish();
-}
-
-/// Per run: status and mIoU per target, with AM/HM over K+N and over all targets.
-fn print_summary(run_dir: &Path, sweep: &spec::Sweep) -> Result<()> {
-    let mut out = std::io::stdout().lock();
-    let store = Store::open(run_dir)?;
-    let snapshot = store.load()?;
-    let targets: Vec<&str> = sweep.targets().iter().map(|t| t.name()).collect();
-    writeln!(
-        out,
-        "{:<36} {:<10} {}  AM(K,N)  HM(K,N)  AM(all)  HM(all)",
-        "run",
-        "status",
-        targets.iter().map(|t| format!("{:>8}", short_domain(t))).collect::<String>()
-    )?;
-    for run in sweep.runs() {
-        let id = Id::from(run.id);
-        let status =
-            snapshot.runs.iter().find(|r| r.id == id).map_or(RunStatus::Pending, |r| r.status);
-        let mut mious = Vec::new();
-        for (t, target) in run.spec.targets.iter().enumerate() {
-            let m = snapshot.metrics.iter().find(|m| m.run == id && m.target_index == t as u32);
-            let score =
-                m.and_then(|m| evaluator::Confusion::from_wire(&m.confusion).ok()).map(|c| {
-                    let rule = if target.name().contains("poss") {
-                        evaluator::ScoringRule::Poss
-                    } else {
-                        evaluator::ScoringRule::AllClasses
-                    };
-                    c.score(rule).miou * 100.0
-                });
-            mious.push(score);
-        }
-        let cells: String = mious
-            .iter()
-            .map(|m| m.map_or(format!("{:>8}", "-"), |v| format!("{v:>8.2}")))
-            .collect();
-        let kn: Vec<f64> = mious.iter().take(2).flatten().copied().collect();
-        let all: Vec<f64> = mious.iter().flatten().copied().collect();
-        let mean = |v: &[f64]| {
-            evaluator::means(v).map_or(("-".to_string(), "-".to_string()), |m| {
-                (format!("{:.2}", m.am), format!("{:.2}", m.hm))
-            })
-        };
-        let (am, hm) = if kn.len() == 2 { mean(&kn) } else { ("-".into(), "-".into()) };
-        let (am_all, hm_all) =
-            if all.len() == mious.len() { mean(&all) } else { ("-".into(), "-".into()) };
-        writeln!(
-            out,
-            "{:<36} {:<10} {cells}  {am:>7}  {hm:>7}  {am_all:>7}  {hm_all:>7}",
-            truncate(&run.label, 36),
-            status.name()
-        )?;
-    }
-    Ok(())
-}
-
-fn truncate(s: &str, n: usize) -> String {
-    if s.chars().count() <= n {
-        s.to_string()
-    } else {
-        s.chars().take(n - 1).chain(['…']).collect()
-    }
-}
-
-fn short_domain(name: &str) -> &'static str {
-    match name {
-        n if n.contains("kitti") => "K",
-        n if n.contains("nuscenes") => "N",
-        n if n.contains("poss") => "P",
-        _ => "?",
-    }
 }
 
 /// `sweep peer`.
@@ -567,7 +514,10 @@ pub fn status(args: StatusArgs) -> Result<ExitCode> {
     }
     drop(out);
     if let Some(sweep) = sweep {
-        print_summary(&dir, &sweep)?;
+        let collected = coordinator::report::table::collect(&sweep, &snapshot);
+        let paper = coordinator::report::paper::Paper::embedded();
+        let report = coordinator::report::table::build(&collected, &paper);
+        writeln!(std::io::stdout().lock(), "\n{}", coordinator::report::render::text(&report))?;
     }
     Ok(ExitCode::SUCCESS)
 }

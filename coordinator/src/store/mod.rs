@@ -1,7 +1,9 @@
 //! The coordinator's store: one SQLite file in WAL mode, `<run dir>/sweep.db`, holding the runs
 //! of a sweep (id, index, label, canonical spec JSON, status), every attempt (work id, number,
 //! peer, outcome, start and end), the stored checkpoints, the scores (confusion matrix counts,
-//! scans) and an event log.
+//! scans), the training curves (loss terms and learning rate per step, from the trainers'
+//! progress) and an event log. `meta` also keeps the sweep file's path and text, so a report
+//! needs nothing but the run folder.
 //!
 //! The store applies the scheduler's [`Record`]s, one transaction per step ([`Store::apply`]),
 //! and hands them back as a [`Snapshot`] ([`Store::load`]) for [`crate::scheduler::Scheduler::
@@ -84,6 +86,13 @@ CREATE TABLE IF NOT EXISTS metrics (
     counts TEXT NOT NULL,
     scans INTEGER NOT NULL,
     PRIMARY KEY (run, target)
+);
+CREATE TABLE IF NOT EXISTS curves (
+    run TEXT NOT NULL REFERENCES runs(id),
+    step INTEGER NOT NULL,
+    lr REAL,
+    losses TEXT NOT NULL,
+    PRIMARY KEY (run, step)
 );
 CREATE TABLE IF NOT EXISTS events (
     id INTEGER PRIMARY KEY AUTOINCREMENT,
@@ -209,6 +218,28 @@ pub struct EventRow {
     /// The log line's kind.
     pub kind: String,
     /// The log line.
+    pub text: String,
+}
+
+/// One point of a training curve: a run's loss terms and learning rate at a step.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CurvePoint {
+    /// The run.
+    pub run: Id,
+    /// Training steps done.
+    pub step: u64,
+    /// Learning rate at this step.
+    pub lr: f64,
+    /// Loss terms by name, in the trainer's order.
+    pub losses: Vec<(String, f64)>,
+}
+
+/// The sweep file a store was registered from.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct SweepFile {
+    /// Its path, as given to `sweep run`.
+    pub path: String,
+    /// Its text when the sweep was registered.
     pub text: String,
 }
 
@@ -370,6 +401,148 @@ impl Store {
         }
         tx.commit().map_err(err("cannot commit the runs"))?;
         Ok(Registered { added, kept: seen.len() - added })
+    }
+
+    /// Keeps the sweep file's path and text in `meta` (replacing older ones: a sweep that adds
+    /// runs is the newer file). Refuses, naming the file, when the store belongs to another sweep.
+    pub fn record_sweep_file(
+        &mut self,
+        sweep: &str,
+        path: &str,
+        text: &str,
+    ) -> Result<(), StoreError> {
+        let file = self.path.as_path();
+        let err = |what| sql(file, what);
+        let tx = self.conn.transaction().map_err(err("cannot start a transaction"))?;
+        let stored: Option<String> = tx
+            .query_row("SELECT value FROM meta WHERE key = 'sweep'", [], |r| r.get(0))
+            .optional()
+            .map_err(err("cannot read the sweep name"))?;
+        if let Some(stored) = stored
+            && stored != sweep
+        {
+            return Err(StoreError::OtherSweep {
+                path: self.path.clone(),
+                stored,
+                given: sweep.to_string(),
+            });
+        }
+        let mut put = tx
+            .prepare("INSERT OR REPLACE INTO meta (key, value) VALUES (?1, ?2)")
+            .map_err(err("cannot record the sweep file"))?;
+        for (key, value) in [("sweep", sweep), ("sweep_file", path), ("sweep_text", text)] {
+            put.execute([key, value]).map_err(err("cannot record the sweep file"))?;
+        }
+        drop(put);
+        tx.commit().map_err(err("cannot commit the sweep file"))
+    }
+
+    /// The sweep file recorded by [`Store::record_sweep_file`], if any (stores written before
+    /// it existed have none).
+    pub fn sweep_file(&self) -> Result<Option<SweepFile>, StoreError> {
+        let err = self.err("cannot read the sweep file");
+        let get = |key: &str| {
+            self.conn
+                .query_row("SELECT value FROM meta WHERE key = ?1", [key], |r| {
+                    r.get::<_, String>(0)
+                })
+                .optional()
+                .map_err(err)
+        };
+        Ok(match (get("sweep_file")?, get("sweep_text")?) {
+            (Some(path), Some(text)) => Some(SweepFile { path, text }),
+            _ => None,
+        })
+    }
+
+    /// The sweep's name, if the store has been registered.
+    pub fn sweep_name(&self) -> Result<Option<String>, StoreError> {
+        self.conn
+            .query_row("SELECT value FROM meta WHERE key = 'sweep'", [], |r| r.get(0))
+            .optional()
+            .map_err(self.err("cannot read the sweep name"))
+    }
+
+    /// Writes training-curve points in one transaction. A point replaces the one stored for the
+    /// same run and step, so a resumed attempt overwrites the steps it redoes.
+    pub fn record_curves(&mut self, points: &[CurvePoint]) -> Result<(), StoreError> {
+        if points.is_empty() {
+            return Ok(());
+        }
+        let path = self.path.as_path();
+        let err = |what| sql(path, what);
+        let tx = self.conn.transaction().map_err(err("cannot start a transaction"))?;
+        {
+            let mut put = tx
+                .prepare(
+                    "INSERT OR REPLACE INTO curves (run, step, lr, losses) VALUES (?1, ?2, ?3, ?4)",
+                )
+                .map_err(err("cannot record a training curve"))?;
+            for p in points {
+                let losses = serde_json::to_string(&p.losses).map_err(|e| StoreError::Corrupt {
+                    path: path.to_owned(),
+                    table: "curves",
+                    key: format!("{} step {}", p.run, p.step),
+                    problem: format!("loss terms do not serialise: {e}"),
+                })?;
+                let run = p.run.to_string();
+                let step = int(path, "curve step", p.step)?;
+                // SQLite has no NaN either: a NaN rate is stored as NULL.
+                let lr = p.lr.is_finite().then_some(p.lr);
+                put.execute(params![run, step, lr, losses]).map_err(|source| match source {
+                    // The run's row is missing (a foreign key): say which run.
+                    rusqlite::Error::SqliteFailure(e, _)
+                        if e.code == rusqlite::ErrorCode::ConstraintViolation =>
+                    {
+                        StoreError::UnknownRun {
+                            path: path.to_owned(),
+                            run: p.run,
+                            what: "a training curve",
+                        }
+                    }
+                    source => StoreError::Sqlite {
+                        path: path.to_owned(),
+                        what: "cannot record a training curve",
+                        source,
+                    },
+                })?;
+            }
+        }
+        tx.commit().map_err(err("cannot commit training curves"))
+    }
+
+    /// Every training-curve point, by run and step.
+    pub fn curves(&self) -> Result<Vec<CurvePoint>, StoreError> {
+        let err = self.err("cannot read training curves");
+        let mut stmt = self
+            .conn
+            .prepare("SELECT run, step, lr, losses FROM curves ORDER BY run, step")
+            .map_err(err)?;
+        let mut rows = stmt.query([]).map_err(err)?;
+        let mut out = Vec::new();
+        while let Some(row) = rows.next().map_err(err)? {
+            let run: String = row.get(0).map_err(err)?;
+            let step: i64 = row.get(1).map_err(err)?;
+            let key = format!("{run} step {step}");
+            let losses: String = row.get(3).map_err(err)?;
+            // JSON has no NaN: a diverged loss is written as null and read back as NaN.
+            let losses: Vec<(String, Option<f64>)> =
+                serde_json::from_str(&losses).map_err(|e| {
+                    self.corrupt(
+                        "curves",
+                        &key,
+                        format!("loss terms are not [name, value] pairs: {e}"),
+                    )
+                })?;
+            let lr: Option<f64> = row.get(2).map_err(err)?;
+            out.push(CurvePoint {
+                run: self.id("curves", &key, &run)?,
+                step: self.uint("curves", &key, "the step", step)?,
+                lr: lr.unwrap_or(f64::NAN),
+                losses: losses.into_iter().map(|(n, v)| (n, v.unwrap_or(f64::NAN))).collect(),
+            });
+        }
+        Ok(out)
     }
 
     /// Applies one step's actions in one transaction: every [`Action::Persist`] record and every

@@ -388,3 +388,91 @@ fn failure_outcomes_and_notes_round_trip() {
     let note: String = store.conn.query_row("SELECT note FROM runs", [], |r| r.get(0)).unwrap();
     assert_eq!(note, "why");
 }
+
+#[test]
+fn the_sweep_file_round_trips_and_another_sweep_cannot_take_it() {
+    let dir = TempDir::new("store");
+    let runs = runs(1);
+    let mut store = Store::open(dir.path()).unwrap();
+    assert_eq!(store.sweep_file().unwrap(), None, "a new store has no sweep file");
+    store.record_sweep_file("s", "sweeps/s.yaml", "name: s\n").unwrap();
+    store.register("s", &runs).unwrap();
+    // A later file of the same sweep (one that adds runs) replaces the text.
+    store.record_sweep_file("s", "sweeps/s2.yaml", "name: s\nseeds: 2\n").unwrap();
+    let err = store.record_sweep_file("other", "o.yaml", "name: other\n").unwrap_err();
+    assert!(matches!(err, StoreError::OtherSweep { .. }), "{err}");
+    assert!(err.to_string().contains("sweep.db"), "the error names the file: {err}");
+    drop(store);
+    let store = Store::open(dir.path()).unwrap();
+    assert_eq!(
+        store.sweep_file().unwrap(),
+        Some(SweepFile { path: "sweeps/s2.yaml".into(), text: "name: s\nseeds: 2\n".into() })
+    );
+    assert_eq!(store.sweep_name().unwrap().as_deref(), Some("s"));
+}
+
+fn point(run: Id, step: u64, lr: f64, total: f64) -> CurvePoint {
+    CurvePoint { run, step, lr, losses: vec![("wce".into(), total / 2.0), ("total".into(), total)] }
+}
+
+#[test]
+fn curves_round_trip_and_a_redone_step_replaces_the_old_point() {
+    let dir = TempDir::new("store");
+    let runs = runs(2);
+    let (r0, r1) = (id(&runs[0]), id(&runs[1]));
+    let mut store = Store::open(dir.path()).unwrap();
+    store.register("s", &runs).unwrap();
+    store.record_curves(&[point(r0, 10, 0.01, 2.0), point(r0, 20, 0.009, 1.5)]).unwrap();
+    store.record_curves(&[point(r1, 5, 0.01, 3.0)]).unwrap();
+    // A resumed attempt redoes step 20 with other values; a diverged loss is NaN.
+    let mut nan = point(r0, 20, 0.0085, 1.25);
+    nan.losses.push(("sifc".into(), f64::NAN));
+    store.record_curves(&[nan, point(r0, 30, 0.008, 1.0)]).unwrap();
+    store.record_curves(&[]).unwrap();
+    drop(store);
+    let curves = Store::open(dir.path()).unwrap().curves().unwrap();
+    let r0_points: Vec<_> = curves.iter().filter(|p| p.run == r0).collect();
+    assert_eq!(r0_points.iter().map(|p| p.step).collect::<Vec<_>>(), [10, 20, 30]);
+    assert_eq!(r0_points[1].lr, 0.0085);
+    assert_eq!(r0_points[1].losses[..2], [("wce".into(), 0.625), ("total".into(), 1.25)]);
+    assert_eq!(r0_points[1].losses[2].0, "sifc");
+    assert!(r0_points[1].losses[2].1.is_nan(), "NaN survives as NaN");
+    assert_eq!(curves.iter().filter(|p| p.run == r1).count(), 1);
+    assert_eq!(curves.len(), 4);
+}
+
+#[test]
+fn a_curve_of_an_unknown_run_is_refused_and_the_batch_is_not_written() {
+    let dir = TempDir::new("store");
+    let runs = runs(1);
+    let r0 = id(&runs[0]);
+    let mut store = Store::open(dir.path()).unwrap();
+    store.register("s", &runs).unwrap();
+    let stranger = Id([7; 16]);
+    let err =
+        store.record_curves(&[point(r0, 1, 0.1, 1.0), point(stranger, 1, 0.1, 1.0)]).unwrap_err();
+    assert!(matches!(err, StoreError::UnknownRun { run, .. } if run == stranger), "{err}");
+    assert!(store.curves().unwrap().is_empty(), "the batch is one transaction");
+}
+
+#[test]
+fn a_store_written_before_curves_existed_opens_and_gains_the_table() {
+    let dir = TempDir::new("store");
+    let runs = runs(1);
+    let r0 = id(&runs[0]);
+    {
+        let mut store = Store::open(dir.path()).unwrap();
+        store.register("s", &runs).unwrap();
+        store.apply(1, &persist(done_run_records(r0))).unwrap();
+    }
+    // Make the file look like one of the first layout: no curves table, no sweep file.
+    let conn = Connection::open(dir.path().join(FILE_NAME)).unwrap();
+    conn.execute_batch("DROP TABLE curves").unwrap();
+    drop(conn);
+    let mut store = Store::open(dir.path()).unwrap();
+    assert_eq!(store.load().unwrap().metrics.len(), 2, "old rows are kept");
+    assert!(store.curves().unwrap().is_empty());
+    assert_eq!(store.sweep_file().unwrap(), None);
+    store.record_curves(&[point(r0, 1, 0.1, 1.0)]).unwrap();
+    assert_eq!(store.curves().unwrap().len(), 1);
+}

@@ -1,0 +1,240 @@
+//! Reports: a sweep's results as the paper's tables and figures, for the terminal, Markdown, CSV,
+//! JSON, SVG/PNG charts and one self-contained HTML page.
+//!
+//! The core is pure: [`table::collect`] groups a sweep's runs over seeds and scores the stored
+//! confusion matrices; [`table::build`] lays them out as the sweep's `report` block asks (Table
+//! I–IV) beside the published numbers ([`paper`]); [`render`] and [`charts`] turn that into
+//! text and chart data; [`page`] into the HTML page. [`generate`] is the I/O edge: it reads the
+//! store and writes the files. Not here: printing (the CLI does it).
+
+pub mod charts;
+pub mod figures;
+pub mod html;
+pub mod paper;
+pub mod plot;
+pub mod render;
+pub mod table;
+#[cfg(test)]
+mod tests;
+
+use std::path::{Path, PathBuf};
+
+use charts::{Chart, ChartKind};
+use table::Report;
+
+use crate::spec::{self, Sweep};
+use crate::store::{self, CurvePoint, Store};
+
+/// Why a report could not be made; every variant names the file or folder.
+#[derive(Debug, thiserror::Error)]
+pub enum ReportError {
+    /// The folder has no store.
+    #[error("{0}: no sweep.db here (has `sweep run` started this sweep?)")]
+    NoStore(PathBuf),
+    /// The store failed.
+    #[error(transparent)]
+    Store(#[from] store::StoreError),
+    /// The store has no sweep file and none was given.
+    #[error(
+        "{0} does not record its sweep file (it was written before reports kept it): pass \
+         --sweep FILE"
+    )]
+    NoSweepFile(PathBuf),
+    /// The sweep file (given or recorded) does not parse.
+    #[error("{what}: {problems} problem(s) in the sweep file (run `sweep validate` on it)")]
+    BadSweep {
+        /// The file, or the store and the path it recorded.
+        what: String,
+        /// How many errors.
+        problems: usize,
+    },
+    /// The sweep file could not be read.
+    #[error(transparent)]
+    Spec(#[from] spec::SpecError),
+    /// The sweep given is not the store's.
+    #[error("{store} belongs to sweep `{stored}`, but the sweep file names `{given}`")]
+    OtherSweep {
+        /// The store.
+        store: PathBuf,
+        /// Its sweep.
+        stored: String,
+        /// The file's.
+        given: String,
+    },
+    /// An output file could not be written.
+    #[error("cannot write {path}")]
+    Write {
+        /// The file.
+        path: PathBuf,
+        /// What the OS said.
+        #[source]
+        source: std::io::Error,
+    },
+}
+
+/// The sweep of a run folder: `file` when given, else the one its store recorded.
+pub fn load_sweep(dir: &Path, file: Option<&Path>) -> Result<Sweep, ReportError> {
+    let db = dir.join(store::FILE_NAME);
+    if !db.is_file() {
+        return Err(ReportError::NoStore(dir.to_owned()));
+    }
+    let store = Store::open(dir)?;
+    let sweep = match file {
+        Some(file) => spec::load(file)?,
+        None => {
+            let recorded =
+                store.sweep_file()?.ok_or_else(|| ReportError::NoSweepFile(db.clone()))?;
+            spec::parse(&recorded.text).map_err(|diags| ReportError::BadSweep {
+                what: format!("{} (the copy of {} it recorded)", db.display(), recorded.path),
+                problems: diags.iter().filter(|d| d.is_error()).count(),
+            })?
+        }
+    };
+    match store.sweep_name()? {
+        Some(stored) if stored != sweep.name() => {
+            Err(ReportError::OtherSweep { store: db, stored, given: sweep.name().to_string() })
+        }
+        _ => Ok(sweep),
+    }
+}
+
+/// What [`generate`] made.
+#[derive(Debug)]
+pub struct Generated {
+    /// The table.
+    pub report: Report,
+    /// Every file written, in order.
+    pub files: Vec<PathBuf>,
+}
+
+/// What [`generate`] draws besides the tables and charts.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Options {
+    /// The paper's Fig. 3 per row and target (one CPU forward pass each, from the final
+    /// checkpoints).
+    pub figures: bool,
+}
+
+/// Reads the store in `dir`, builds the sweep's report and writes, under `out`: report.md,
+/// report.csv, report.json, one SVG and one PNG per chart, the Fig. 3 PNGs when asked, and
+/// report.html.
+pub fn generate(
+    dir: &Path,
+    sweep: &Sweep,
+    out: &Path,
+    options: Options,
+) -> Result<Generated, ReportError> {
+    if !dir.join(store::FILE_NAME).is_file() {
+        return Err(ReportError::NoStore(dir.to_owned()));
+    }
+    let store = Store::open(dir)?;
+    let snapshot = store.load()?;
+    let curves = store.curves()?;
+    drop(store);
+    let collected = table::collect(sweep, &snapshot);
+    let report = table::build(&collected, &paper::Paper::embedded());
+    let charts = all_charts(&collected, &curves);
+    let (figures, figure_notes) = if options.figures {
+        figures::draw(dir, sweep, &collected, &snapshot)
+    } else {
+        (Vec::new(), Vec::new())
+    };
+    std::fs::create_dir_all(out)
+        .map_err(|source| ReportError::Write { path: out.to_owned(), source })?;
+    let mut files = Vec::new();
+    let mut put = |name: String, bytes: &[u8]| {
+        let path = out.join(name);
+        std::fs::write(&path, bytes)
+            .map_err(|source| ReportError::Write { path: path.clone(), source })?;
+        files.push(path);
+        Ok::<(), ReportError>(())
+    };
+    put("report.md".into(), render::markdown(&report).as_bytes())?;
+    put("report.csv".into(), render::csv(&report).as_bytes())?;
+    put("report.json".into(), render::json(&report).as_bytes())?;
+    let mut svgs = Vec::new();
+    for c in &charts {
+        let (svg, png) = match &c.kind {
+            ChartKind::Line(l) => (plot::line_svg(l), plot::line_png(l)),
+            ChartKind::Bar(b) => (plot::bar_svg(b), plot::bar_png(b)),
+        };
+        put(format!("{}.svg", c.name), svg.as_bytes())?;
+        put(format!("{}.png", c.name), &png)?;
+        svgs.push(svg);
+    }
+    for f in &figures {
+        put(format!("{}.png", f.name), &f.png)?;
+    }
+    let page = page(&report, &charts, &svgs, &figures, &figure_notes);
+    put("report.html".into(), html::render(&page).as_bytes())?;
+    Ok(Generated { report, files })
+}
+
+/// Every chart of a report: Fig. 1, per-class bars, training curves.
+#[must_use]
+pub fn all_charts(collected: &table::Collected, curves: &[CurvePoint]) -> Vec<Chart> {
+    let mut charts = charts::noise_charts(collected);
+    charts.extend(charts::class_charts(collected));
+    charts.extend(charts::curve_charts(collected, curves));
+    charts
+}
+
+/// The HTML page: the table with its notes, then the charts by kind (`svgs[i]` is chart `i`
+/// drawn), then the qualitative figures (or why there are none).
+#[must_use]
+pub fn page(
+    report: &Report,
+    charts: &[Chart],
+    svgs: &[String],
+    figures: &[figures::Figure],
+    figure_notes: &[String],
+) -> html::Page {
+    let (header, rows) = render::grid(report);
+    let mut sections = vec![html::Section {
+        heading: report.title.clone(),
+        blocks: vec![html::Block::Table {
+            caption: report.title.clone(),
+            header,
+            rows,
+            // The table carries its provenance, wherever it is copied to.
+            notes: std::iter::once(report.provenance.clone())
+                .chain(report.notes.iter().cloned())
+                .collect(),
+        }],
+    }];
+    let kinds = [
+        ("fig1-", "mIoU against noise ratio (the paper's Fig. 1)"),
+        ("classes-", "Per-class IoU"),
+        ("curves-", "Training curves"),
+        ("lr-", "Learning rate"),
+    ];
+    for (prefix, heading) in kinds {
+        let blocks: Vec<html::Block> = charts
+            .iter()
+            .zip(svgs)
+            .filter(|(c, _)| c.name.starts_with(prefix))
+            .map(|(c, svg)| html::Block::Svg { caption: c.caption.clone(), svg: svg.clone() })
+            .collect();
+        if !blocks.is_empty() {
+            sections.push(html::Section { heading: heading.to_string(), blocks });
+        }
+    }
+    let mut blocks: Vec<html::Block> = figures
+        .iter()
+        .map(|f| html::Block::Png { caption: f.caption.clone(), png: f.png.clone() })
+        .collect();
+    blocks.extend(figure_notes.iter().cloned().map(html::Block::Note));
+    if figures.is_empty() && figure_notes.is_empty() {
+        blocks.push(html::Block::Note(
+            "The paper's Fig. 3 (ground truth beside predictions) is drawn with `sweep report \
+             --figures`: one CPU forward pass per row and target from the final checkpoints."
+                .to_string(),
+        ));
+    }
+    sections.push(html::Section { heading: "Qualitative results (Fig. 3)".to_string(), blocks });
+    html::Page {
+        title: format!("Report of sweep {}", report.sweep),
+        subtitle: report.provenance.clone(),
+        sections,
+    }
+}

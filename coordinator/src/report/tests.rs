@@ -1,0 +1,358 @@
+//! Report tests: hand-computed means, deviations, AM/HM and paper deltas, the embedded paper
+//! tables, and snapshots of the four layouts rendered from fixed stores (runs registered from
+//! a sweep file in the test, scores with known confusion counts applied to a real store).
+
+use protocol::run::{Branch, Method};
+use protocol::{ConfusionMatrix, Id};
+
+use super::paper::{Paper, PaperTable, Recipe};
+use super::table::{self, Collected, Report, mean_std};
+use super::{ReportError, charts, generate, load_sweep, render};
+use crate::scheduler::{Action, Record, RunStatus, Snapshot, StoredMetric};
+use crate::spec::{self, Run, Sweep};
+use crate::store::tests::TempDir;
+use crate::store::{CurvePoint, Store};
+
+fn close(a: f64, b: f64) -> bool {
+    (a - b).abs() < 1e-9
+}
+
+/// A confusion matrix whose classes `present` (1-based) each have 10 points predicted right,
+/// and `off` points of class 1 predicted as class 2 (when 1 is present).
+fn matrix(present: &[u8], off: u64) -> ConfusionMatrix {
+    let mut counts = vec![0u64; 100];
+    for &c in present {
+        let c = usize::from(c) - 1;
+        counts[c * 10 + c] = 10;
+    }
+    if present.contains(&1) {
+        counts[1] = off;
+    }
+    ConfusionMatrix { classes: 10, counts }
+}
+
+/// A store in `dir` holding `sweep`'s runs, with the scores `score(run, target)` gives (`None`
+/// leaves the score out and the run training); runs with every score are done.
+fn fixture(
+    dir: &TempDir,
+    sweep: &Sweep,
+    score: impl Fn(&Run, usize) -> Option<ConfusionMatrix>,
+) -> Snapshot {
+    let runs: Vec<Run> = sweep.runs().collect();
+    let mut store = Store::open(dir.path()).expect("store opens");
+    store.register(sweep.name(), &runs).expect("runs register");
+    let mut actions = Vec::new();
+    for run in &runs {
+        let id = Id::from(run.id);
+        let mut all = true;
+        for t in 0..run.spec.targets.len() {
+            match score(run, t) {
+                Some(confusion) => actions.push(Action::Persist(Record::Metric(StoredMetric {
+                    run: id,
+                    target_index: t as u32,
+                    confusion,
+                    scans: 4,
+                }))),
+                None => all = false,
+            }
+        }
+        let status = if all { RunStatus::Done } else { RunStatus::Training };
+        actions.push(Action::Persist(Record::RunState { run: id, status, note: None }));
+    }
+    store.apply(1, &actions).expect("scores apply");
+    store.load().expect("store loads")
+}
+
+fn sweep(text: &str) -> Sweep {
+    spec::parse(text).expect("test sweep parses")
+}
+
+fn report_of(sweep: &Sweep, snapshot: &Snapshot) -> (Collected, Report) {
+    let collected = table::collect(sweep, snapshot);
+    let report = table::build(&collected, &Paper::embedded());
+    (collected, report)
+}
+
+const HEAD: &str = "profile: smoke\nsource: synthetic-kitti\n\
+     targets: [synthetic-kitti, synthetic-nuscenes, synthetic-poss]\n";
+
+#[test]
+fn mean_and_sample_std_are_hand_computed() {
+    let (m, s) = mean_std(&[1.0, 2.0, 3.0, 4.0]);
+    assert!(close(m.expect("mean"), 2.5));
+    // Sample variance: (2.25 + 0.25 + 0.25 + 2.25) / 3 = 5/3.
+    assert!(close(s.expect("std"), (5.0f64 / 3.0).sqrt()));
+    assert_eq!(mean_std(&[7.0]), (Some(7.0), None), "one seed: no std");
+    assert_eq!(mean_std(&[]), (None, None));
+}
+
+#[test]
+fn the_embedded_paper_tables_parse_and_rows_are_found_by_recipe() {
+    let paper = Paper::embedded();
+    assert_eq!(paper.classes.len(), 10);
+    assert_eq!(paper.classes[0], "car");
+    let dglss = Recipe::published(Method::Dglss, 0.05);
+    let t1 = paper.find(PaperTable::Table1, &dglss).expect("Table I has 5% DGLSS");
+    assert_eq!(t1.miou_on('N'), Some(36.42));
+    let dune = Recipe::published(Method::Dune, 0.5);
+    assert_eq!(dune.branch, Branch::Weak, "DuNe's branch is weak above 20% noise");
+    let t2 = paper.find(PaperTable::Table2, &dune).expect("Table II has 50% DuNe");
+    assert_eq!(t2.miou_on('K'), Some(52.37));
+    // The same recipe is in Table III with per-class values; POSS's unscored classes are null.
+    let t3 = paper.find(PaperTable::Table3, &dune).expect("Table III has 50% DuNe");
+    assert_eq!(t3.iou_on('P', 0), Some(54.58));
+    assert_eq!(t3.iou_on('P', 2), None);
+    // Table IV: "10% Noise weak branch" is DuNe (PolarMix and NPN on) with the weak branch.
+    let weak = Recipe { branch: Branch::Weak, ..Recipe::published(Method::Dune, 0.1) };
+    let t4 = paper.find(PaperTable::Table4, &weak).expect("Table IV has the weak-branch row");
+    assert_eq!(t4.name, "10% Noise weak branch");
+    assert_eq!(t4.miou_on('P'), Some(48.53));
+    // Not in Table I: DuNe; not anywhere: 30% noise.
+    assert!(paper.find(PaperTable::Table1, &Recipe::published(Method::Dune, 0.1)).is_none());
+    assert!(paper.find(PaperTable::Table2, &Recipe::published(Method::Dune, 0.3)).is_none());
+}
+
+#[test]
+fn am_hm_are_per_seed_then_averaged_and_the_delta_is_ours_minus_published() {
+    let dir = TempDir::new("report");
+    let s = sweep(&format!(
+        "name: hand\n{HEAD}base: {{method: dune, noise.ratio: 0.1, branch: strong}}\n\
+         seeds: [0, 1]\nreport: {{layout: table2}}\n"
+    ));
+    // Seed 0: K 60%, N 30%, P 80% (car, bicycle, pedestrian, drivable of five scored classes).
+    // Seed 1: K 50%, N 10%, P 20% (car only).
+    let snapshot = fixture(&dir, &s, |run, t| {
+        let present: &[u8] = match (run.spec.seed, t) {
+            (0, 0) => &[1, 2, 3, 4, 5, 6],
+            (0, 1) => &[1, 2, 3],
+            (0, _) => &[1, 2, 3, 4, 5, 6, 7],
+            (_, 0) => &[1, 2, 3, 4, 5],
+            (_, 1) => &[1],
+            (_, _) => &[1],
+        };
+        Some(matrix(present, 0))
+    });
+    let (_, report) = report_of(&s, &snapshot);
+    assert_eq!(report.value_columns, ["K", "N", "P", "AM(K,N)", "HM(K,N)", "AM(all)", "HM(all)"]);
+    let row = &report.rows[0];
+    assert_eq!((row.runs, row.seeds.clone()), (2, vec![0, 1]));
+    assert_eq!(row.paper_row.as_deref(), Some("dune 10% noise"));
+    let [k, n, p, am, hm, am_all, hm_all] = &row.cells[..] else { panic!("seven cells") };
+    assert!(close(k.mean.expect("K"), 55.0));
+    assert!(close(k.std.expect("K std"), 50f64.sqrt()), "sample std of 60, 50");
+    assert!(close(n.mean.expect("N"), 20.0));
+    assert!(close(p.mean.expect("P"), 50.0));
+    assert!(close(am.mean.expect("AM"), 37.5));
+    // HM per seed: 2·60·30/90 = 40 and 2·50·10/60 = 16.67; their mean, not HM(55, 20) = 29.33.
+    assert!(close(hm.mean.expect("HM"), (40.0 + 100.0 / 6.0) / 2.0));
+    assert!(close(am_all.mean.expect("AM all"), ((60.0 + 30.0 + 80.0) / 3.0 + 80.0 / 3.0) / 2.0));
+    let hm3 = |a: f64, b: f64, c: f64| 3.0 / (1.0 / a + 1.0 / b + 1.0 / c);
+    assert!(close(
+        hm_all.mean.expect("HM all"),
+        (hm3(60.0, 30.0, 80.0) + hm3(50.0, 10.0, 20.0)) / 2.0
+    ));
+    // Published DuNe at 10%: K 56.86, N 42.28; AM(K,N) recomputed from them.
+    assert_eq!(k.paper, Some(56.86));
+    assert!(close(k.delta.expect("delta"), 55.0 - 56.86));
+    assert!(close(am.paper.expect("paper AM"), (56.86 + 42.28) / 2.0));
+    assert!(close(hm.paper.expect("paper HM"), 2.0 * 56.86 * 42.28 / (56.86 + 42.28)));
+    assert!(report.provenance.starts_with("published: DGLSS-NL paper, real SemanticKITTI→{K,N,P}"));
+    assert!(
+        report.provenance.contains("ours: synthetic-kitti→{synthetic-kitti, synthetic-nuscenes")
+    );
+}
+
+#[test]
+fn table1_snapshot() {
+    let dir = TempDir::new("report");
+    let s = sweep(&format!(
+        "name: t1\n{HEAD}base: {{method: dglss}}\n\
+         axes:\n  - product: {{noise.ratio: [0.0, 0.1, 0.3]}}\nseeds: 2\nreport: {{layout: table1}}\n"
+    ));
+    let snapshot = fixture(&dir, &s, |run, t| {
+        let k = 3 + ((run.index as usize + 2 * t) % 6) as u8;
+        Some(matrix(&(1..=k).collect::<Vec<_>>(), run.index))
+    });
+    let (collected, report) = report_of(&s, &snapshot);
+    insta::assert_snapshot!("table1_text", render::text(&report));
+    insta::assert_snapshot!("table1_csv", render::csv(&report));
+    insta::assert_snapshot!("table1_json", render::json(&report));
+    // Fig. 1 is drawn: three noise ratios, one series (dglss) per target.
+    let fig = charts::noise_charts(&collected);
+    assert_eq!(
+        fig.iter().map(|c| c.name.as_str()).collect::<Vec<_>>(),
+        ["fig1-K", "fig1-N", "fig1-P"]
+    );
+    let charts::ChartKind::Line(l) = &fig[0].kind else { panic!("a line chart") };
+    assert_eq!(l.series.len(), 1);
+    assert_eq!(l.series[0].points.iter().map(|p| p.0).collect::<Vec<_>>(), [0.0, 10.0, 30.0]);
+}
+
+#[test]
+fn table2_snapshot_with_a_missing_score() {
+    let dir = TempDir::new("report");
+    let s = sweep(&format!(
+        "name: t2\n{HEAD}axes:\n  - product: {{noise.ratio: [0.1, 0.5], method: [npn, dune]}}\n\
+         overrides:\n  - when: {{method: dune, noise.ratio: {{le: 0.2}}}}\n    set: {{branch: strong}}\n\
+         \x20 - when: {{method: dune, noise.ratio: {{ge: 0.5}}}}\n    set: {{branch: weak}}\n\
+         seeds: [0, 1]\nreport: {{layout: table2}}\n"
+    ));
+    let snapshot = fixture(&dir, &s, |run, t| {
+        // The last run has not been evaluated on POSS yet.
+        if run.index == 7 && t == 2 {
+            return None;
+        }
+        let k = 2 + ((run.index as usize * 3 + t) % 8) as u8;
+        Some(matrix(&(1..=k).collect::<Vec<_>>(), 5))
+    });
+    let (_, report) = report_of(&s, &snapshot);
+    insta::assert_snapshot!("table2_text", render::text(&report));
+    insta::assert_snapshot!("table2_markdown", render::markdown(&report));
+    let last = report.rows.last().expect("rows");
+    assert_eq!(last.cells[2].n, 1, "one of two seeds has a POSS score");
+    assert!(report.notes.iter().any(|n| n.contains("1 of 24")), "{:?}", report.notes);
+}
+
+#[test]
+fn table3_snapshot() {
+    let dir = TempDir::new("report");
+    let s = sweep(&format!(
+        "name: t3\n{HEAD}axes:\n  - cases:\n      - {{method: dglss, noise.ratio: 0.1}}\n\
+         \x20     - {{method: dune, noise.ratio: 0.1, branch: strong}}\n\
+         report: {{layout: table3}}\n"
+    ));
+    let snapshot = fixture(&dir, &s, |run, t| {
+        let present: Vec<u8> =
+            (1..=10).filter(|c| !(c + run.index as u8 + t as u8).is_multiple_of(3)).collect();
+        Some(matrix(&present, 3))
+    });
+    let (collected, report) = report_of(&s, &snapshot);
+    insta::assert_snapshot!("table3_text", render::text(&report));
+    insta::assert_snapshot!("table3_csv", render::csv(&report));
+    // POSS rows: the unscored classes are n/a, not missing.
+    let poss = &report.rows[2];
+    assert_eq!(poss.groups.last().map(String::as_str), Some("P"));
+    assert!(!poss.cells[2].scored && poss.cells[0].scored);
+    let bars = charts::class_charts(&collected);
+    let charts::ChartKind::Bar(b) = &bars[2].kind else { panic!("a bar chart") };
+    assert_eq!(b.categories, ["car", "bicycle", "pedestrian", "drivable-surface", "terrain"]);
+    assert_eq!(b.groups.len(), 2);
+}
+
+#[test]
+fn table4_snapshot() {
+    let dir = TempDir::new("report");
+    let s = sweep(&format!(
+        "name: t4\n{HEAD}base: {{method: dune, noise: {{kind: symmetric}}}}\naxes:\n  - cases:\n\
+         \x20     - {{label: \"10% DGLSS\", method: dglss, polarmix: false, npn: false, noise.ratio: 0.1}}\n\
+         \x20     - {{label: \"10% DGLSS + NPN\", method: dglss, npn: true, noise.ratio: 0.1}}\n\
+         \x20     - {{label: \"10% Noise weak branch\", noise.ratio: 0.1, branch: weak}}\n\
+         \x20     - {{label: \"30% DuNe\", noise.ratio: 0.3, branch: weak}}\n\
+         seeds: [0, 1, 2]\nreport: {{layout: table4, columns: [label, polarmix, npn, branch]}}\n"
+    ));
+    let snapshot = fixture(&dir, &s, |run, t| {
+        let k = 1 + ((run.index as usize + 5 * t) % 10) as u8;
+        Some(matrix(&(1..=k).collect::<Vec<_>>(), run.spec.seed))
+    });
+    let (_, report) = report_of(&s, &snapshot);
+    insta::assert_snapshot!("table4_text", render::text(&report));
+    insta::assert_snapshot!("table4_json", render::json(&report));
+    let names: Vec<Option<&str>> = report.rows.iter().map(|r| r.paper_row.as_deref()).collect();
+    assert_eq!(
+        names,
+        [Some("10% DGLSS"), Some("10% DGLSS + NPN"), Some("10% Noise weak branch"), None]
+    );
+}
+
+#[test]
+fn training_curves_become_a_loss_chart_and_an_lr_chart_per_run() {
+    let dir = TempDir::new("report");
+    let s = sweep(&format!("name: c\n{HEAD}base: {{method: dglss}}\nseeds: 2\n"));
+    let snapshot = fixture(&dir, &s, |_, _| None);
+    let runs: Vec<Run> = s.runs().collect();
+    let run = Id::from(runs[1].id);
+    let point = |step: u64, loss: f64| CurvePoint {
+        run,
+        step,
+        lr: 0.01 / (step as f64),
+        losses: vec![("wce".into(), loss), ("total".into(), loss * 2.0)],
+    };
+    let curves = [point(20, 1.0), point(10, 2.0), point(30, f64::NAN)];
+    let collected = table::collect(&s, &snapshot);
+    let out = charts::curve_charts(&collected, &curves);
+    assert_eq!(
+        out.iter().map(|c| c.name.as_str()).collect::<Vec<_>>(),
+        ["curves-1-noise-ratio-0-method-dglss-seed1", "lr-1-noise-ratio-0-method-dglss-seed1"]
+    );
+    let charts::ChartKind::Line(loss) = &out[0].kind else { panic!("a line chart") };
+    assert_eq!(loss.series[0].name, "wce");
+    // Sorted by step; the NaN of step 30 is left out of the losses but not of the lr.
+    assert_eq!(loss.series[0].points, [(10.0, 2.0), (20.0, 1.0)]);
+    let charts::ChartKind::Line(lr) = &out[1].kind else { panic!("a line chart") };
+    assert_eq!(lr.series[0].points.len(), 3);
+}
+
+#[test]
+fn generate_writes_every_file_and_load_sweep_names_what_is_missing() {
+    let dir = TempDir::new("report");
+    let text = format!("name: g\n{HEAD}base: {{method: dune, noise.ratio: 0.1, branch: strong}}\n");
+    let s = sweep(&text);
+    let err = load_sweep(dir.path(), None).expect_err("no store yet");
+    assert!(matches!(err, ReportError::NoStore(_)), "{err}");
+    fixture(&dir, &s, |_, t| Some(matrix(&[1, 2, 3][..=t], 1)));
+    let err = load_sweep(dir.path(), None).expect_err("no recorded sweep file");
+    assert!(err.to_string().contains("sweep.db") && err.to_string().contains("--sweep"), "{err}");
+    let mut store = Store::open(dir.path()).expect("store");
+    store.record_sweep_file("g", "sweeps/g.yaml", &text).expect("recorded");
+    drop(store);
+    let loaded = load_sweep(dir.path(), None).expect("the recorded file loads");
+    assert_eq!(loaded.name(), "g");
+    let other = dir.path().join("other.yaml");
+    std::fs::write(&other, format!("name: other\n{HEAD}")).expect("write");
+    let err = load_sweep(dir.path(), Some(&other)).expect_err("another sweep");
+    assert!(err.to_string().contains("`g`") && err.to_string().contains("`other`"), "{err}");
+
+    let out = dir.path().join("report");
+    let generated =
+        generate(dir.path(), &loaded, &out, super::Options::default()).expect("report written");
+    let names: Vec<String> = generated
+        .files
+        .iter()
+        .map(|p| p.file_name().and_then(|n| n.to_str()).unwrap_or("").to_string())
+        .collect();
+    for want in
+        ["report.md", "report.csv", "report.json", "report.html", "classes-K.svg", "classes-P.png"]
+    {
+        assert!(names.iter().any(|n| n == want), "{want} in {names:?}");
+    }
+    let json: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("report.json")).expect("json"))
+            .expect("valid");
+    assert_eq!(json["rows"][0]["cells"][0]["paper"], 56.86);
+    let html = std::fs::read_to_string(out.join("report.html")).expect("html");
+    assert!(html.contains("real SemanticKITTI"), "the page carries the provenance");
+    let png = std::fs::read(out.join("classes-K.png")).expect("png");
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+}
+
+#[test]
+fn figures_name_what_is_missing_instead_of_failing() {
+    let dir = TempDir::new("report");
+    let s = sweep(&format!(
+        "name: f\n{HEAD}base: {{method: dglss}}\naxes:\n  - product: {{steps: [1, 2]}}\n"
+    ));
+    let snapshot = fixture(&dir, &s, |_, _| None);
+    let runs: Vec<Run> = s.runs().collect();
+    // The first row's run is trained, but its checkpoint file is not in the artifact store.
+    let ckpt = protocol::CheckpointRef { hash: protocol::Sha256([3; 32]), step: 1, size: 9 };
+    let mut store = Store::open(dir.path()).expect("store");
+    let run = Id::from(runs[0].id);
+    store.apply(2, &[Action::Persist(Record::Trained { run, checkpoint: ckpt })]).expect("trained");
+    let snapshot = Snapshot { runs: store.load().expect("load").runs, ..snapshot };
+    let collected = table::collect(&s, &snapshot);
+    let (figures, notes) = super::figures::draw(dir.path(), &s, &collected, &snapshot);
+    assert!(figures.is_empty());
+    assert_eq!(notes.len(), 2, "{notes:?}");
+    assert!(notes[0].contains(&format!("artifacts/{}", ckpt.hash.hex())), "{notes:?}");
+    assert!(notes[1].contains("no trained run"), "{notes:?}");
+}
