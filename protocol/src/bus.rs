@@ -107,6 +107,28 @@ impl BusConfig {
         }
         Ok(config)
     }
+
+    /// The `access_control` section this configuration resolves to, as Zenoh's canonical JSON:
+    /// two configurations grant the same access exactly when these strings are equal.
+    pub fn access_control(&self) -> Result<String, BusError> {
+        access_control_of(&self.to_zenoh()?)
+    }
+}
+
+/// The canonical JSON of an `access_control` section given as JSON5 (e.g. the output of
+/// [`crate::keys::access_control_json5`]), for comparing it with [`BusConfig::access_control`].
+pub fn canonical_access_control(json5: &str) -> Result<String, BusError> {
+    let mut config = zenoh::Config::default();
+    config
+        .insert_json5("access_control", json5)
+        .map_err(|e| BusError::Config { detail: format!("access_control: {e}") })?;
+    access_control_of(&config)
+}
+
+fn access_control_of(config: &zenoh::Config) -> Result<String, BusError> {
+    config
+        .get_json("access_control")
+        .map_err(|e| BusError::Config { detail: format!("access_control: {e}") })
 }
 
 fn json_list(items: &[String]) -> String {
@@ -427,5 +449,338 @@ impl Watch {
     /// The next change; `None` once the session is closed.
     pub async fn next(&mut self) -> Option<Liveness> {
         self.rx.recv().await
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    //! Authentication and access control with real sessions over loopback TCP: what the cluster
+    //! setup (`cluster/README.md`) relies on.
+    #![allow(clippy::unwrap_used, clippy::expect_used)]
+
+    use std::path::Path;
+
+    use super::*;
+    use crate::keys::{Keys, access_control_json5};
+    use crate::message::{Id, Progress, Role, WorkRequest};
+
+    const SHORT: Duration = Duration::from_millis(1500);
+
+    fn endpoint() -> String {
+        let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+        format!("tcp/127.0.0.1:{port}")
+    }
+
+    /// A fresh folder for config files, removed when dropped.
+    struct Dir(PathBuf);
+
+    impl Dir {
+        fn new(name: &str) -> Dir {
+            let nanos = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .unwrap()
+                .as_nanos();
+            let path =
+                std::env::temp_dir().join(format!("bus-{name}-{}-{nanos}", std::process::id()));
+            std::fs::create_dir_all(&path).unwrap();
+            Dir(path)
+        }
+
+        fn write(&self, name: &str, text: &str) -> PathBuf {
+            let path = self.0.join(name);
+            std::fs::write(&path, text).unwrap();
+            path
+        }
+    }
+
+    impl Drop for Dir {
+        fn drop(&mut self) {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
+
+    /// A router that admits `trainer-01` and `evaluator-01`, with `access_control` if given.
+    async fn router(dir: &Dir, acl: Option<String>) -> (Bus, String) {
+        let dictionary =
+            dir.write("credentials.txt", "trainer-01:t-secret\nevaluator-01:e-secret\n");
+        let acl = acl.map(|a| format!("access_control: {a},")).unwrap_or_default();
+        let file = dir.write(
+            "router.json5",
+            &format!(
+                "{{ mode: \"router\", {acl} transport: {{ auth: {{ usrpwd: {{ dictionary_file: {:?} }} }} }} }}",
+                dictionary.display().to_string()
+            ),
+        );
+        let endpoint = endpoint();
+        let config = BusConfig {
+            listen: vec![endpoint.clone()],
+            config_file: Some(file),
+            ..BusConfig::default()
+        };
+        (Bus::open(&config).await.unwrap(), endpoint)
+    }
+
+    fn login(dir: &Path, name: &str, mode: &str, user: Option<(&str, &str)>) -> PathBuf {
+        let auth = match user {
+            Some((u, p)) => {
+                format!("transport: {{ auth: {{ usrpwd: {{ user: {u:?}, password: {p:?} }} }} }},")
+            }
+            None => String::new(),
+        };
+        let path = dir.join(format!("{name}.json5"));
+        std::fs::write(&path, format!("{{ mode: {mode:?}, {auth} }}")).unwrap();
+        path
+    }
+
+    async fn session(file: PathBuf, endpoint: &str) -> Result<Bus, BusError> {
+        Bus::open(&BusConfig {
+            connect: vec![endpoint.to_string()],
+            config_file: Some(file),
+            ..BusConfig::default()
+        })
+        .await
+    }
+
+    /// Answers every query on `key` with `Ack`.
+    async fn answer_all(bus: &Bus, key: &str) {
+        let mut server = bus.serve(key).await.unwrap();
+        tokio::spawn(async move {
+            while let Some(request) = server.next().await {
+                let _ = request.reply(&Message::Ack).await;
+            }
+        });
+    }
+
+    /// The first reply on `key`, asking until one comes (routes take a moment to form).
+    async fn first_reply(bus: &Bus, key: &str) -> Message {
+        let ask = Message::WorkRequest(WorkRequest { peer: Id([1; 16]), role: Role::Trainer });
+        for _ in 0..20 {
+            if let Ok(reply) = bus.query(key, &ask, SHORT).await {
+                return reply;
+            }
+        }
+        panic!("no reply on {key}");
+    }
+
+    async fn no_reply(bus: &Bus, key: &str) -> bool {
+        let ask = Message::WorkRequest(WorkRequest { peer: Id([1; 16]), role: Role::Trainer });
+        matches!(bus.query(key, &ask, SHORT).await, Err(BusError::NoReply { .. }))
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn only_sessions_with_the_right_credentials_reach_a_router_that_requires_them() {
+        let dir = Dir::new("auth");
+        let (router, endpoint) = router(&dir, None).await;
+        let keys = Keys::new("auth-test").unwrap();
+        answer_all(&router, &keys.hello()).await;
+        answer_all(&router, &keys.work_for(Role::Evaluator)).await;
+
+        let good = login(&dir.0, "good", "client", Some(("trainer-01", "t-secret")));
+        let bus = session(good, &endpoint).await.expect("the right credentials open a session");
+        assert_eq!(first_reply(&bus, &keys.hello()).await, Message::Ack);
+        // Without access control a login reaches every key, the other role's too: what
+        // `access_control_confines_each_role_to_its_keys` denies is denied by access control.
+        assert_eq!(first_reply(&bus, &keys.work_for(Role::Evaluator)).await, Message::Ack);
+
+        // A client that cannot authenticate cannot open a session at all.
+        for (name, user) in [
+            ("wrong-password", Some(("trainer-01", "e-secret"))),
+            ("unknown-user", Some(("intruder", "t-secret"))),
+            ("no-credentials", None),
+        ] {
+            let file = login(&dir.0, name, "client", user);
+            let err =
+                session(file, &endpoint).await.err().unwrap_or_else(|| panic!("{name} opened"));
+            assert!(matches!(err, BusError::Open { .. }), "{name}: {err}");
+        }
+        // A peer-mode session opens (peers start alone) but no link to the router forms.
+        let file = login(&dir.0, "peer", "peer", Some(("trainer-01", "wrong")));
+        let lonely = session(file, &endpoint).await.unwrap();
+        assert!(no_reply(&lonely, &keys.hello()).await);
+        assert!(no_reply(&lonely, &keys.hello()).await);
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn access_control_confines_each_role_to_its_keys() {
+        let dir = Dir::new("acl");
+        let acl = access_control_json5(&[
+            (Role::Trainer, &["trainer-01"]),
+            (Role::Evaluator, &["evaluator-01"]),
+        ]);
+        let (router, endpoint) = router(&dir, Some(acl)).await;
+        let keys = Keys::new("acl-test").unwrap();
+        for role in [Role::Trainer, Role::Evaluator] {
+            answer_all(&router, &keys.work_for(role)).await;
+            answer_all(&router, &keys.report_for(role)).await;
+        }
+        answer_all(&router, &keys.checkpoint_upload()).await;
+        let mut progress = router.subscribe(&keys.progress_any()).await.unwrap();
+
+        let file = login(&dir.0, "trainer", "client", Some(("trainer-01", "t-secret")));
+        let trainer = session(file, &endpoint).await.unwrap();
+        let file = login(&dir.0, "evaluator", "client", Some(("evaluator-01", "e-secret")));
+        let evaluator = session(file, &endpoint).await.unwrap();
+
+        // Each role reaches its own keys…
+        for key in
+            [keys.work_for(Role::Trainer), keys.report_for(Role::Trainer), keys.checkpoint_upload()]
+        {
+            assert_eq!(first_reply(&trainer, &key).await, Message::Ack, "{key}");
+        }
+        for key in [keys.work_for(Role::Evaluator), keys.report_for(Role::Evaluator)] {
+            assert_eq!(first_reply(&evaluator, &key).await, Message::Ack, "{key}");
+        }
+        // …and never the other role's: the router drops the query unanswered.
+        for key in
+            [keys.work_for(Role::Trainer), keys.report_for(Role::Trainer), keys.checkpoint_upload()]
+        {
+            assert!(no_reply(&evaluator, &key).await, "an evaluator reached {key}");
+        }
+        for key in [keys.work_for(Role::Evaluator), keys.report_for(Role::Evaluator)] {
+            assert!(no_reply(&trainer, &key).await, "a trainer reached {key}");
+        }
+        // Nor keys outside the layout.
+        assert!(no_reply(&trainer, &format!("{}/other", keys.root())).await);
+
+        // Progress puts of an allowed role arrive.
+        let attempt = crate::message::Attempt { work: Id([2; 16]), number: 1 };
+        let p =
+            Progress { attempt, done: 1, total: 2, losses: Vec::new(), lr: 0.0, scans_per_s: 0.0 };
+        let arrived = async {
+            loop {
+                trainer.put(&keys.progress(&attempt), &Message::Progress(p.clone())).await.unwrap();
+                if let Ok(Some((_, m))) = tokio::time::timeout(SHORT, progress.next()).await {
+                    return m;
+                }
+            }
+        };
+        let m =
+            tokio::time::timeout(Duration::from_secs(20), arrived).await.expect("progress arrived");
+        assert_eq!(m, Message::Progress(p));
+    }
+
+    /// Runs openssl in `dir`; false when there is no openssl to run.
+    fn openssl(dir: &Path, args: &[&str]) -> bool {
+        match std::process::Command::new("openssl").args(args).current_dir(dir).output() {
+            Ok(out) => {
+                assert!(
+                    out.status.success(),
+                    "openssl {args:?}: {}",
+                    String::from_utf8_lossy(&out.stderr)
+                );
+                true
+            }
+            Err(_) => false,
+        }
+    }
+
+    /// A CA, and a certificate it signs for `name` (server: a DNS name for `localhost`).
+    fn certificates(dir: &Path, ca: &str, leaves: &[(&str, bool)]) -> bool {
+        let ca_key = format!("{ca}.key");
+        let ca_pem = format!("{ca}.pem");
+        let subject = format!("/CN={ca}");
+        if !openssl(
+            dir,
+            &[
+                "req", "-x509", "-newkey", "rsa:2048", "-nodes", "-days", "2", "-subj", &subject,
+                "-keyout", &ca_key, "-out", &ca_pem,
+            ],
+        ) {
+            return false;
+        }
+        for (name, server) in leaves {
+            let ext = format!("{name}.ext");
+            let text = if *server {
+                "basicConstraints=CA:FALSE\nsubjectAltName=DNS:localhost\nextendedKeyUsage=serverAuth\n"
+            } else {
+                "basicConstraints=CA:FALSE\nextendedKeyUsage=clientAuth\n"
+            };
+            std::fs::write(dir.join(&ext), text).unwrap();
+            let (key, csr, pem) =
+                (format!("{name}.key"), format!("{name}.csr"), format!("{name}.pem"));
+            let subject = format!("/CN={name}");
+            openssl(
+                dir,
+                &[
+                    "req", "-newkey", "rsa:2048", "-nodes", "-subj", &subject, "-keyout", &key,
+                    "-out", &csr,
+                ],
+            );
+            openssl(
+                dir,
+                &[
+                    "x509",
+                    "-req",
+                    "-in",
+                    &csr,
+                    "-CA",
+                    &ca_pem,
+                    "-CAkey",
+                    &ca_key,
+                    "-CAcreateserial",
+                    "-days",
+                    "2",
+                    "-extfile",
+                    &ext,
+                    "-out",
+                    &pem,
+                ],
+            );
+        }
+        true
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn mutual_tls_admits_only_clients_with_a_certificate_of_the_cluster_ca() {
+        let dir = Dir::new("mtls");
+        let ok = certificates(&dir.0, "ca", &[("coordinator", true), ("trainer-01", false)])
+            && certificates(&dir.0, "rogue-ca", &[("rogue", false)]);
+        if !ok {
+            eprintln!("skipped: no openssl to make certificates with");
+            return;
+        }
+        let p = |name: &str| dir.0.join(name).display().to_string();
+        let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+        let router_file = dir.write(
+            "router.json5",
+            &format!(
+                "{{ mode: \"router\", transport: {{ link: {{ tls: {{ root_ca_certificate: {:?}, listen_certificate: {:?}, listen_private_key: {:?}, enable_mtls: true }} }} }} }}",
+                p("ca.pem"), p("coordinator.pem"), p("coordinator.key")
+            ),
+        );
+        let router = Bus::open(&BusConfig {
+            listen: vec![format!("tls/127.0.0.1:{port}")],
+            config_file: Some(router_file),
+            ..BusConfig::default()
+        })
+        .await
+        .unwrap();
+        let keys = Keys::new("tls-test").unwrap();
+        answer_all(&router, &keys.hello()).await;
+        // The server certificate names `localhost`, and the client checks that name.
+        let endpoint = format!("tls/localhost:{port}");
+        let client = |name: &str, cert: Option<(&str, &str)>| {
+            let own = cert
+                .map(|(c, k)| {
+                    format!("connect_certificate: {:?}, connect_private_key: {:?},", p(c), p(k))
+                })
+                .unwrap_or_default();
+            dir.write(
+                &format!("{name}.json5"),
+                &format!(
+                    "{{ mode: \"client\", transport: {{ link: {{ tls: {{ root_ca_certificate: {:?}, {own} enable_mtls: true }} }} }} }}",
+                    p("ca.pem")
+                ),
+            )
+        };
+        let good = client("good", Some(("trainer-01.pem", "trainer-01.key")));
+        let bus = session(good, &endpoint).await.expect("a certificate of the cluster CA logs in");
+        assert_eq!(first_reply(&bus, &keys.hello()).await, Message::Ack);
+        for (name, cert) in [("no-cert", None), ("rogue", Some(("rogue.pem", "rogue.key")))] {
+            let file = client(name, cert);
+            let err =
+                session(file, &endpoint).await.err().unwrap_or_else(|| panic!("{name} opened"));
+            assert!(matches!(err, BusError::Open { .. }), "{name}: {err}");
+        }
     }
 }

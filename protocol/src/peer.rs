@@ -105,7 +105,7 @@ impl Client {
     /// Asks for work. A refusal that says the coordinator does not know this peer (it restarted)
     /// is answered by saying hello again.
     pub async fn next_work(&mut self) -> Result<Work, PeerError> {
-        let key = self.keys.work();
+        let key = self.keys.work_for(self.hello.role);
         let ask =
             Message::WorkRequest(WorkRequest { peer: self.hello.peer, role: self.hello.role });
         loop {
@@ -169,7 +169,7 @@ impl Client {
 
     /// Sends a report about an attempt (finished, failed, evaluated) and waits for its `Ack`.
     pub async fn report(&self, message: &Message) -> Result<(), PeerError> {
-        match self.request(&self.keys.report(), message).await? {
+        match self.request(&self.keys.report_for(self.hello.role), message).await? {
             Message::Ack => Ok(()),
             other => Err(PeerError::Unexpected { request: message.kind(), reply: other.kind() }),
         }
