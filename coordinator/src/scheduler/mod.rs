@@ -157,6 +157,25 @@ pub struct Counts {
     pub failed: usize,
 }
 
+impl Counts {
+    fn of(&mut self, status: RunStatus) -> &mut usize {
+        match status {
+            RunStatus::Pending => &mut self.pending,
+            RunStatus::Training => &mut self.training,
+            RunStatus::Trained => &mut self.trained,
+            RunStatus::Evaluating => &mut self.evaluating,
+            RunStatus::Done => &mut self.done,
+            RunStatus::Failed => &mut self.failed,
+        }
+    }
+
+    /// A run went from `from` to `to`.
+    fn moved(&mut self, from: RunStatus, to: RunStatus) {
+        *self.of(from) -= 1;
+        *self.of(to) += 1;
+    }
+}
+
 /// One piece of work: a run's training (`target: None`) or one of its evaluation tasks. Ordered
 /// by run index, then target, which is the order work is handed out and leases are checked in.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
@@ -285,6 +304,9 @@ pub struct Scheduler {
     active: BTreeSet<WorkRef>,
     /// Runs done or failed.
     terminal: usize,
+    /// Runs by status, kept as statuses change (recounting every run per change made a large
+    /// sweep's cost grow with its size).
+    counts: Counts,
     /// Whether [`Action::SweepDone`] went out.
     announced: bool,
     /// The latest time seen: time never runs backwards inside the scheduler.
@@ -316,6 +338,7 @@ impl Scheduler {
                 eval: None,
             });
         }
+        let counts = Counts { pending: slots.len(), ..Counts::default() };
         Scheduler {
             config,
             pending_train: (0..slots.len()).collect(),
@@ -325,6 +348,7 @@ impl Scheduler {
             pending_eval: BTreeSet::new(),
             active: BTreeSet::new(),
             terminal: 0,
+            counts,
             announced: false,
             now_ms: 0,
             startup: Vec::new(),
@@ -380,6 +404,7 @@ impl Scheduler {
                     note: None,
                 }),
                 RunStatus::Failed => {
+                    s.counts.moved(s.runs[slot].status, RunStatus::Failed);
                     s.runs[slot].status = RunStatus::Failed;
                     s.pending_train.remove(&slot);
                     s.terminal += 1;
@@ -387,6 +412,7 @@ impl Scheduler {
                 status @ (RunStatus::Trained | RunStatus::Evaluating | RunStatus::Done) => {
                     let Some(checkpoint) = stored.final_checkpoint else {
                         if status == RunStatus::Done && scored.len() == targets {
+                            s.counts.moved(s.runs[slot].status, RunStatus::Done);
                             s.runs[slot].status = RunStatus::Done;
                             s.pending_train.remove(&slot);
                             s.terminal += 1;
@@ -422,6 +448,7 @@ impl Scheduler {
                     } else {
                         RunStatus::Trained
                     };
+                    s.counts.moved(s.runs[slot].status, now);
                     s.runs[slot].status = now;
                     if now.is_terminal() {
                         s.terminal += 1;
@@ -453,18 +480,7 @@ impl Scheduler {
     /// Runs by status.
     #[must_use]
     pub fn counts(&self) -> Counts {
-        let mut c = Counts::default();
-        for run in &self.runs {
-            match run.status {
-                RunStatus::Pending => c.pending += 1,
-                RunStatus::Training => c.training += 1,
-                RunStatus::Trained => c.trained += 1,
-                RunStatus::Evaluating => c.evaluating += 1,
-                RunStatus::Done => c.done += 1,
-                RunStatus::Failed => c.failed += 1,
-            }
-        }
-        c
+        self.counts
     }
 
     /// Whether every run is done or failed.
@@ -679,6 +695,7 @@ impl Scheduler {
             at_ms: now,
         }));
         if run.status != status {
+            self.counts.moved(run.status, status);
             run.status = status;
             out.push(Action::Persist(Record::RunState { run: run_id, status, note: None }));
         }
@@ -832,6 +849,7 @@ impl Scheduler {
         if run.run.spec.targets.is_empty() {
             self.complete(r.slot, out);
         } else {
+            self.counts.moved(run.status, RunStatus::Trained);
             run.status = RunStatus::Trained;
             out.push(Action::Persist(Record::RunState {
                 run: id,
@@ -936,6 +954,7 @@ impl Scheduler {
 
     fn complete(&mut self, slot: usize, out: &mut Vec<Action>) {
         let run = &mut self.runs[slot];
+        self.counts.moved(run.status, RunStatus::Done);
         run.status = RunStatus::Done;
         self.terminal += 1;
         out.push(Action::Persist(Record::RunState {
@@ -1015,6 +1034,7 @@ impl Scheduler {
         match r.target {
             None => {
                 self.pending_train.insert(r.slot);
+                self.counts.moved(run.status, RunStatus::Pending);
                 run.status = RunStatus::Pending;
                 out.push(Action::Persist(Record::RunState {
                     run: run.id,
@@ -1031,6 +1051,7 @@ impl Scheduler {
 
     fn fail_run(&mut self, slot: usize, reason: String, now: u64, out: &mut Vec<Action>) {
         let run = &mut self.runs[slot];
+        self.counts.moved(run.status, RunStatus::Failed);
         run.status = RunStatus::Failed;
         let id = run.id;
         self.terminal += 1;

@@ -510,6 +510,15 @@ fn restore_rejects_a_trained_run_without_checkpoint() {
     assert!(error.to_string().contains("target 1, but it has 1 target(s)"), "{error}");
 }
 
+/// Runs by status, counted one by one: what [`Scheduler::counts`] keeps as it goes.
+fn recount(s: &Scheduler) -> Counts {
+    let mut c = Counts::default();
+    for run in &s.runs {
+        *c.of(run.status) += 1;
+    }
+    c
+}
+
 /// A SplitMix64 stream, so the randomised test needs no crate and repeats exactly.
 struct Rng(u64);
 
@@ -711,6 +720,7 @@ fn random_schedule(seed: u64, runs: &[Run]) -> Vec<Action> {
             }
         }
         assert!(holders.values().all(|&n| n == 1), "seed {seed}: work held twice");
+        assert_eq!(h.sched.counts(), recount(&h.sched), "seed {seed}: counts out of step");
         for r in &h.sched.active {
             let work = h.sched.runs[r.slot].work(r.target).unwrap();
             assert!(work.active.is_some(), "seed {seed}: active set out of step");
@@ -723,6 +733,7 @@ fn random_schedule(seed: u64, runs: &[Run]) -> Vec<Action> {
     let snapshot = h.store.load().unwrap();
     let restored = Scheduler::restore(h.config.clone(), runs.to_vec(), snapshot).unwrap();
     let (before, after) = (h.sched.counts(), restored.counts());
+    assert_eq!(after, recount(&restored), "seed {seed}: restored counts out of step");
     assert_eq!((before.done, before.failed), (after.done, after.failed), "seed {seed}");
     log
 }
