@@ -20,6 +20,9 @@ export FUZZ_RUSTFLAGS="-Cpasses=sancov-module -Cllvm-args=-sanitizer-coverage-le
 -Cllvm-args=-sanitizer-coverage-inline-8bit-counters -Cllvm-args=-sanitizer-coverage-pc-table \
 -Cllvm-args=-sanitizer-coverage-trace-compares --cfg fuzzing"
 export RUSTC_WRAPPER="$PWD/rustc-wrap.sh"
+# The binaries are looked up under fuzz/target below, and the instrumented builds must not mix
+# with the workspace's, whatever CARGO_TARGET_DIR the caller has.
+export CARGO_TARGET_DIR="$PWD/target"
 # An explicit target keeps the flags off build scripts and proc macros (host artifacts).
 triple="$(rustc -vV | sed -n 's/^host: //p')"
 
