@@ -22,20 +22,19 @@
 //! `cargo run --release -p coordinator --example orchestration_overhead -- [--runs N]`
 //! (see `--help` for the peer counts, checkpoint size and the scheduler's idle retry).
 
-use std::path::{Path, PathBuf};
+#[path = "common/sim_peer.rs"]
+mod sim_peer;
+
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, Result, bail, ensure};
+use anyhow::{Context, Result, ensure};
 use clap::Parser;
-use coordinator::scheduler::{self, AttemptOutcome, Counts, RunStatus};
+use coordinator::scheduler::{self, Counts};
 use coordinator::serve::{Notice, ServeOptions, coordinator_id, serve};
 use coordinator::spec;
-use coordinator::store::Store;
-use protocol::peer::{Client, PeerError};
-use protocol::transfer::{self, TransferOptions};
-use protocol::{
-    Bus, BusConfig, ConfusionMatrix, Device, EvalResult, Id, Keys, Message, PeerHello, Role,
-    RunFinished, Work,
+use protocol::{BusConfig, Id, Keys, Role};
+use sim_peer::{
+    PeerOptions, Samples, TempDir, check_store, free_endpoint, ms, open_bus, peer, summary,
 };
 use tokio::sync::{mpsc, watch};
 
@@ -65,177 +64,6 @@ struct Args {
     no_fetch: bool,
 }
 
-/// What the simulated peers do.
-#[derive(Clone, Copy)]
-struct PeerOptions {
-    checkpoint_bytes: usize,
-    tokens: bool,
-    fetch: bool,
-}
-
-/// Timings one peer collected.
-#[derive(Default)]
-struct Samples {
-    /// WorkRequest → `Train` or `Evaluate`.
-    dispatch: Vec<Duration>,
-    /// WorkRequest → `Idle` (the peer then waits `retry_after_ms`).
-    idle: Vec<Duration>,
-    /// Declaring the attempt's liveliness token.
-    token: Vec<Duration>,
-    /// Uploading the checkpoint (trainers).
-    upload: Vec<Duration>,
-    /// Fetching the checkpoint (evaluators).
-    fetch: Vec<Duration>,
-    /// `RunFinished` or `EvalResult` sent → `Ack`.
-    report: Vec<Duration>,
-    /// `RunFinished` refused because the coordinator had not yet recorded the stored checkpoint,
-    /// and sent again.
-    early_reports: u64,
-}
-
-impl Samples {
-    fn merge(&mut self, other: Samples) {
-        self.dispatch.extend(other.dispatch);
-        self.idle.extend(other.idle);
-        self.token.extend(other.token);
-        self.upload.extend(other.upload);
-        self.fetch.extend(other.fetch);
-        self.report.extend(other.report);
-        self.early_reports += other.early_reports;
-    }
-}
-
-/// The sweep: `runs` seeds of one smoke-profile run, two synthetic targets.
-fn sweep_text(runs: u64) -> String {
-    format!(
-        "name: overhead\nprofile: smoke\nsource: synthetic-kitti\n\
-         targets: [synthetic-kitti, synthetic-poss]\nseeds: {runs}\n"
-    )
-}
-
-/// A checkpoint of `size` bytes that no other run has (the run id, then a counter pattern).
-fn fake_checkpoint(run: Id, size: usize) -> Vec<u8> {
-    let mut bytes: Vec<u8> = run.0.iter().copied().cycle().take(size.min(16)).collect();
-    bytes.extend((bytes.len()..size).map(|i| (i % 251) as u8));
-    bytes
-}
-
-/// One simulated peer: hello, then work until the coordinator says the sweep is finished.
-async fn peer(
-    role: Role,
-    bus: BusConfig,
-    keys: Keys,
-    stop: watch::Receiver<bool>,
-    o: PeerOptions,
-) -> Result<Samples> {
-    let checkpoint_bytes = o.checkpoint_bytes;
-    let bus = Bus::open(&bus).await.context("peer session")?;
-    let hello = PeerHello {
-        peer: Id::random(),
-        role,
-        device: Device::Cpu,
-        cores: 1,
-        slots: 1,
-        datasets: Vec::new(),
-        software: "orchestration_overhead".into(),
-    };
-    let (mut client, _welcome) = Client::connect(bus, keys, hello, stop).await?;
-    let opts = TransferOptions::default();
-    let mut s = Samples::default();
-    loop {
-        let asked = Instant::now();
-        let work = match client.next_work().await {
-            Ok(w) => w,
-            // Told to stop: the coordinator is gone (the sweep ended while this peer waited).
-            Err(PeerError::Stopped) => return Ok(s),
-            Err(e) => return Err(e.into()),
-        };
-        let took = asked.elapsed();
-        match work {
-            Work::Train(a) => {
-                s.dispatch.push(took);
-                let t = Instant::now();
-                let _token =
-                    if o.tokens { Some(client.attempt_token(&a.attempt).await?) } else { None };
-                s.token.push(t.elapsed());
-                let bytes = fake_checkpoint(a.attempt.work, checkpoint_bytes);
-                let t = Instant::now();
-                let checkpoint = transfer::upload(
-                    client.bus(),
-                    client.keys(),
-                    a.attempt,
-                    a.spec.steps,
-                    &bytes,
-                    &opts,
-                )
-                .await
-                .with_context(|| format!("upload of run {}", a.attempt.work))?;
-                s.upload.push(t.elapsed());
-                let t = Instant::now();
-                let finished = Message::RunFinished(RunFinished { attempt: a.attempt, checkpoint });
-                // The store tells the coordinator's loop of the checkpoint before it answers the
-                // last chunk, but the loop may pick up our report first; the refusal says so.
-                let mut tries = 0;
-                loop {
-                    match client.report(&finished).await {
-                        Ok(()) => break,
-                        Err(PeerError::Refused(reason))
-                            if reason.contains("upload it first") && tries < 100 =>
-                        {
-                            tries += 1;
-                            s.early_reports += 1;
-                            tokio::time::sleep(Duration::from_millis(5)).await;
-                        }
-                        Err(e) => return Err(e).context("RunFinished"),
-                    }
-                }
-                s.report.push(t.elapsed());
-            }
-            Work::Evaluate(task) => {
-                s.dispatch.push(took);
-                let t = Instant::now();
-                let _token =
-                    if o.tokens { Some(client.attempt_token(&task.attempt).await?) } else { None };
-                s.token.push(t.elapsed());
-                if o.fetch {
-                    let t = Instant::now();
-                    let bytes =
-                        transfer::fetch(client.bus(), client.keys(), &task.checkpoint, &opts)
-                            .await
-                            .with_context(|| format!("fetch for run {}", task.run))?;
-                    s.fetch.push(t.elapsed());
-                    ensure!(
-                        bytes == fake_checkpoint(task.run, checkpoint_bytes),
-                        "run {}: fetched checkpoint differs from the uploaded one",
-                        task.run
-                    );
-                }
-                let classes = evaluator::score::CLASSES;
-                let result = EvalResult {
-                    attempt: task.attempt,
-                    run: task.run,
-                    target_index: task.target_index,
-                    confusion: ConfusionMatrix {
-                        classes: u16::try_from(classes)?,
-                        counts: vec![0; classes * classes],
-                    },
-                    scans: 0,
-                };
-                let t = Instant::now();
-                client.report(&Message::EvalResult(result)).await.context("EvalResult")?;
-                s.report.push(t.elapsed());
-            }
-            Work::Idle { retry_after_ms } => {
-                s.idle.push(took);
-                if client.pause(Duration::from_millis(retry_after_ms)).await.is_err() {
-                    return Ok(s);
-                }
-            }
-            Work::Finished => return Ok(s),
-        }
-    }
-}
-
 /// `(VmRSS, VmHWM)` of this process in KiB.
 fn rss_kib() -> (u64, u64) {
     let status = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
@@ -249,58 +77,6 @@ fn rss_kib() -> (u64, u64) {
     (field("VmRSS:"), field("VmHWM:"))
 }
 
-fn free_endpoint() -> Result<String> {
-    let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
-    Ok(format!("tcp/127.0.0.1:{port}"))
-}
-
-fn ms(d: Duration) -> String {
-    format!("{:.2} ms", d.as_secs_f64() * 1e3)
-}
-
-/// `median / p99 / max (n)` of a sample, or `-` when empty.
-fn summary(samples: &mut [Duration]) -> String {
-    if samples.is_empty() {
-        return "-".into();
-    }
-    samples.sort();
-    let n = samples.len();
-    let p99 = samples[(n * 99).div_ceil(100).saturating_sub(1)];
-    format!("median {}  p99 {}  max {}  (n={n})", ms(samples[n / 2]), ms(p99), ms(samples[n - 1]))
-}
-
-/// Every run done, trained once and scored once per target; the store sound.
-fn check_store(run_dir: &Path, runs: u64, targets: usize) -> Result<()> {
-    let store = Store::open(run_dir)?;
-    let s = store.load()?;
-    ensure!(s.runs.len() as u64 == runs, "store holds {} runs, not {runs}", s.runs.len());
-    if let Some(r) = s.runs.iter().find(|r| r.status != RunStatus::Done) {
-        bail!("run {} is {:?}", r.id, r.status);
-    }
-    let finished = |train: bool| {
-        s.attempts
-            .iter()
-            .filter(|a| a.target_index.is_none() == train)
-            .filter(|a| a.outcome == Some(AttemptOutcome::Finished))
-            .count() as u64
-    };
-    ensure!(finished(true) == runs, "{} finished training attempts", finished(true));
-    let evals = runs * targets as u64;
-    ensure!(finished(false) == evals, "{} finished evaluations, not {evals}", finished(false));
-    ensure!(s.metrics.len() as u64 == evals, "{} scores, not {evals}", s.metrics.len());
-    let problems = store.integrity_check()?;
-    ensure!(problems.is_empty(), "store integrity: {problems:?}");
-    Ok(())
-}
-
-struct TempDir(PathBuf);
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
 fn main() -> Result<()> {
     let args = Args::parse();
     tracing_subscriber::fmt()
@@ -310,7 +86,7 @@ fn main() -> Result<()> {
         )
         .with_writer(std::io::stderr)
         .init();
-    let sweep = spec::parse(&sweep_text(args.runs))
+    let sweep = spec::parse(&sim_peer::sweep_text("overhead", args.runs))
         .map_err(|d| anyhow::anyhow!("the generated sweep is invalid: {d:?}"))?;
     let runs: Vec<spec::Run> = sweep.runs().collect();
     let targets = sweep.targets().len();
@@ -379,7 +155,9 @@ fn main() -> Result<()> {
         let peers: Vec<_> = roles
             .map(|role| {
                 let (bus, keys, stop) = (peer_bus.clone(), keys.clone(), stop.clone());
-                tokio::spawn(peer(role, bus, keys, stop, peer_options))
+                tokio::spawn(async move {
+                    peer(role, open_bus(&bus).await?, keys, stop, peer_options).await
+                })
             })
             .collect();
         let done_at = tokio::time::timeout(Duration::from_secs(600), done_rx)
@@ -423,6 +201,7 @@ fn main() -> Result<()> {
         "  RunFinished sent before the coordinator recorded the checkpoint: {}",
         s.early_reports
     );
+    println!("  attempts fenced (report or upload refused): {}", s.fenced);
     println!(
         "  sweep wall time {:.2} s: {} per run ({:.1} runs/s); {} trainer-time per run",
         wall.as_secs_f64(),
