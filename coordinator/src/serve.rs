@@ -324,21 +324,18 @@ pub async fn serve(
             break Ok(());
         }
         let outcome: Result<(), ServeError> = tokio::select! {
-            // Biased, stored-checkpoint notices first: the artifact store queues the notice
-            // before it acknowledges the last chunk, so a trainer's `RunFinished` (sent after
-            // that ack) must never be handled before the notice it depends on.
-            biased;
-            Some(s) = stored_rx.recv() => {
-                let path = artifacts.lock().unwrap_or_else(PoisonError::into_inner)
-                    .path(&s.checkpoint.hash).display().to_string();
-                core.step(Event::CheckpointStored { attempt: s.attempt, checkpoint: s.checkpoint, path })?;
-                Ok(())
-            }
+            // Unbiased, so no source starves another (a biased order let reports or work
+            // requests wait past their leases under 1,000 peers: examples/scale.rs). The one
+            // ordering that matters, a checkpoint's stored notice before the `RunFinished` that
+            // names it, holds because reports drain the notices first: the artifact store
+            // queues the notice before it acknowledges the last chunk, and the trainer sends
+            // `RunFinished` only after that ack.
+            Some(s) = stored_rx.recv() => on_stored(&mut core, &artifacts, s),
             _ = protocol::peer::stopped(&mut stop) => break Ok(()),
-            // Then what frees capacity and keeps leases (reports, progress, liveliness,
-            // ticks), and work requests last: under a flood of requests from idle peers,
-            // reports queued behind them outlived their leases (examples/scale.rs).
-            Some(r) = report_t.next() => on_report(&mut core, Role::Trainer, r).await,
+            Some(r) = report_t.next() => {
+                drain_stored(&mut core, &artifacts, &mut stored_rx)?;
+                on_report(&mut core, Role::Trainer, r).await
+            }
             Some(r) = report_e.next() => on_report(&mut core, Role::Evaluator, r).await,
             Some((_, m)) = progress.next() => {
                 if let Message::Progress(p) = m
@@ -401,6 +398,34 @@ pub async fn serve(
         let _ = bus.close().await;
     }
     result.map(|()| counts)
+}
+
+/// A stored checkpoint's notice from the artifact store, to the scheduler.
+fn on_stored(
+    core: &mut Core,
+    artifacts: &Mutex<ArtifactStore>,
+    s: StoredCheckpoint,
+) -> Result<(), ServeError> {
+    let path = artifacts
+        .lock()
+        .unwrap_or_else(PoisonError::into_inner)
+        .path(&s.checkpoint.hash)
+        .display()
+        .to_string();
+    core.step(Event::CheckpointStored { attempt: s.attempt, checkpoint: s.checkpoint, path })?;
+    Ok(())
+}
+
+/// Every stored-checkpoint notice already queued, before a trainer's report is handled.
+fn drain_stored(
+    core: &mut Core,
+    artifacts: &Mutex<ArtifactStore>,
+    stored: &mut mpsc::UnboundedReceiver<StoredCheckpoint>,
+) -> Result<(), ServeError> {
+    while let Ok(s) = stored.try_recv() {
+        on_stored(core, artifacts, s)?;
+    }
+    Ok(())
 }
 
 async fn on_work(core: &mut Core, role: Role, r: protocol::bus::Request) -> Result<(), ServeError> {
