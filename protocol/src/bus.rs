@@ -199,6 +199,9 @@ impl BusError {
 /// Queue length between Zenoh's callbacks and our consumers.
 const QUEUE: usize = 4096;
 
+/// How long past a query's own timeout [`Bus::query`] waits before it gives the query up.
+const QUERY_GRACE: Duration = Duration::from_secs(1);
+
 /// An open session.
 pub struct Bus {
     session: zenoh::Session,
@@ -243,7 +246,10 @@ impl Bus {
             .timeout(timeout)
             .await
             .map_err(|e| zenoh_error("query", key, e))?;
-        let Ok(reply) = replies.recv_async().await else {
+        // Zenoh ends a query at its timeout; our own bound as well, so that a query whose link
+        // died under it can never keep a peer from asking again.
+        let Ok(Ok(reply)) = tokio::time::timeout(timeout + QUERY_GRACE, replies.recv_async()).await
+        else {
             return Err(BusError::NoReply { key: key.to_string(), timeout });
         };
         match reply.into_result() {
