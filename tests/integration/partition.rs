@@ -228,7 +228,6 @@ fn a_trainer_cut_off_past_its_lease_is_fenced_and_rejoins_for_new_work() {
 const EVAL_SWEEP: &str = "tests/sweeps/partition-eval.yaml";
 
 #[test]
-#[ignore = "open bug (issue 9): after the link comes back, the cut-off evaluator's report queries keep ending with no reply (a cut-off trainer recovers); run with --ignored"]
 fn an_evaluator_cut_off_mid_evaluation_has_its_late_score_refused() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let namespaces = match Namespaces::new(3) {

@@ -14,5 +14,5 @@ base:
   model.voxel_size: 0.4
   data.train_scans: 2
   data.eval_scans: 16
-seeds: [0, 1]
+seeds: [0, 1, 2, 3, 4, 5, 6, 7]
 report: {layout: table2}
