@@ -48,6 +48,11 @@ import sys
 import time
 from pathlib import Path
 
+# BENCH_CLOCK=cpu: time the process's CPU time (all threads) instead of wall time, here and in
+# the Rust binary (which reads the same variable), for runs on a shared, overloaded box.
+CLOCK = os.environ.get("BENCH_CLOCK", "wall")
+clock = time.process_time if CLOCK == "cpu" else time.perf_counter
+
 # OpenMP spin-waiting makes 2-thread torch slower than 1 thread on a busy 2-core box (see
 # voxel_compare.py's results); must be set before torch starts OpenMP.
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
@@ -82,9 +87,9 @@ def timed(fn, repeat):
     fn()
     times = []
     for _ in range(repeat):
-        t = time.perf_counter()
+        t = clock()
         fn()
-        times.append(time.perf_counter() - t)
+        times.append(clock() - t)
     return times
 
 
@@ -360,16 +365,16 @@ def step_bench(sp, size, rust_step, repeat):
         ok = ok and err < 1e-4
     parts = []
     for i in range(repeat + 1):
-        t0 = time.perf_counter()
+        t0 = clock()
         opt.zero_grad(set_to_none=True)
         t = spconv.SparseConvTensor(feats, idx, SHAPE, 1, indice_dict=dict(cached))
         loss = F.cross_entropy(net(t)[valid], targets)
         value = loss.item()
-        t1 = time.perf_counter()
+        t1 = clock()
         loss.backward()
-        t2 = time.perf_counter()
+        t2 = clock()
         opt.step()
-        t3 = time.perf_counter()
+        t3 = clock()
         if i > 0:  # step 0 is the warm-up
             parts.append((t3 - t0, t1 - t0, t2 - t1, t3 - t2, value))
         print(f"    step {i}: {t3 - t0:.3f} s, loss {value:.4f}", flush=True)
@@ -457,7 +462,7 @@ def main():
     args = ap.parse_args()
 
     load = ", ".join(f"{x:.2f}" for x in os.getloadavg())
-    print(f"torch {torch.__version__}; cpus {os.cpu_count()}; load {load}; OMP_WAIT_POLICY={os.environ['OMP_WAIT_POLICY']}")
+    print(f"torch {torch.__version__}; cpus {os.cpu_count()}; load {load}; OMP_WAIT_POLICY={os.environ['OMP_WAIT_POLICY']}; clock {CLOCK}")
     sp, why = (None, "disabled by --no-spconv") if args.no_spconv else make_spconv()
     if sp is None:
         print(f"spconv: {why}")
@@ -492,6 +497,7 @@ def main():
         "argv": sys.argv,
         "torch": torch.__version__,
         "omp_wait_policy": os.environ["OMP_WAIT_POLICY"],
+        "clock": CLOCK,
         "load_start": load,
         "load_end": load_end,
         "dense_sgemm_peak_gflops": peaks,

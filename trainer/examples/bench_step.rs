@@ -2,7 +2,7 @@
 //! one MinkUNet training step, writes the inputs the other implementations need to `bench/out/`
 //! and the timings to a JSON file.
 //!
-//! Work timed (median of `--repeat` runs after one warm-up, wall clock):
+//! Work timed (median of `--repeat` runs after one warm-up, on the clock below):
 //! - **conv**: one 3³ submanifold layer on the 20 000 voxels nearest the sensor of synthetic-KITTI
 //!   scan 0 at 0.2 m (the cloud of `benches/sparse_conv.rs`), 32→32 and 64→64 channels, forward
 //!   on the plain flex device and forward + backward (loss `Σ y ⊙ r`, dense random `r`) on the
@@ -21,6 +21,11 @@
 //!
 //! Threads: burn's flex backend runs on rayon's global pool, so the caller sets
 //! `RAYON_NUM_THREADS`; the value is recorded in the JSON.
+//!
+//! Clock: wall time by default; `BENCH_CLOCK=cpu` times the CPU time of all the process's
+//! threads instead (summed from `/proc/self/task/*/schedstat`, which moves in scheduler ticks:
+//! a layer sample is then the mean of as many calls as last about 200 ms), for runs on a shared,
+//! overloaded box. The clock used is recorded in the JSON.
 //!
 //! Run: `RAYON_NUM_THREADS=1 cargo run --release -p trainer --example bench_step -- --out
 //! bench/out/step.rust.t1.json` (`--help` lists the options).
@@ -43,6 +48,30 @@ use trainer::data::{Dataset, IGNORE, NUM_CLASSES};
 use trainer::model::maps::{STEM_KERNEL, UNET_DEPTH};
 use trainer::model::{Depth, MinkUNetConfig, NetMaps};
 use trainer::sparse::{DeviceMap, SparseError, sparse_conv, sparse_conv_composed};
+
+/// The allocator of `sweep` itself (`trainer::alloc`).
+#[global_allocator]
+static ALLOCATOR: trainer::alloc::Allocator = trainer::alloc::Allocator;
+
+/// Seconds on the benchmark's clock (see the module docs): wall or process CPU time.
+fn now(cpu: bool, origin: Instant) -> f64 {
+    if !cpu {
+        return origin.elapsed().as_secs_f64();
+    }
+    let ns: u64 = std::fs::read_dir("/proc/self/task")
+        .into_iter()
+        .flatten()
+        .flatten()
+        .filter_map(|t| std::fs::read_to_string(t.path().join("schedstat")).ok())
+        .filter_map(|s| s.split_whitespace().next().and_then(|v| v.parse::<u64>().ok()))
+        .sum();
+    ns as f64 * 1e-9
+}
+
+/// Whether `BENCH_CLOCK=cpu` asks for CPU time.
+fn cpu_clock() -> bool {
+    std::env::var("BENCH_CLOCK").is_ok_and(|v| v == "cpu")
+}
 
 /// Voxels in the benchmarked layer.
 const VOXELS: usize = 20_000;
@@ -145,6 +174,7 @@ fn parse_args() -> Result<Option<Args>, BenchError> {
 }
 
 fn main() -> ExitCode {
+    trainer::alloc::keep_freed_memory();
     match parse_args().and_then(|a| a.map_or(Ok(()), |a| run(&a))) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
@@ -207,12 +237,20 @@ fn time(
     repeat: usize,
     mut f: impl FnMut() -> Result<(), BenchError>,
 ) -> Result<Vec<f64>, BenchError> {
+    let warm = Instant::now();
     f()?;
+    let (cpu, origin) = (cpu_clock(), Instant::now());
+    // The CPU clock moves in scheduler ticks (up to 4 ms stale), so on it one sample is the mean
+    // of enough calls to last about 200 ms.
+    let calls =
+        if cpu { (0.2 / warm.elapsed().as_secs_f64().max(1e-6)).ceil() as usize } else { 1 };
     let mut out = Vec::with_capacity(repeat);
     for _ in 0..repeat {
-        let t = Instant::now();
-        f()?;
-        out.push(t.elapsed().as_secs_f64());
+        let t = now(cpu, origin);
+        for _ in 0..calls {
+            f()?;
+        }
+        out.push((now(cpu, origin) - t) / calls as f64);
     }
     Ok(out)
 }
@@ -335,24 +373,25 @@ fn step_bench(
         .init();
     let (mut fwd, mut bwd, mut opt, mut total, mut losses) =
         (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (cpu, origin) = (cpu_clock(), Instant::now());
     for i in 0..=repeat {
-        let t0 = Instant::now();
+        let t0 = now(cpu, origin);
         let input = maps.input(Tensor::ones([n, 1], &device))?;
         let logits = net.forward(input, &maps)?.logits.into_feats();
         let loss = ce.forward(logits.select(0, rows.clone()), targets.clone());
         let value = loss.clone().into_scalar::<f32>();
-        let t1 = Instant::now();
+        let t1 = now(cpu, origin);
         let grads = GradientsParams::from_grads(loss.backward(), &net);
-        let t2 = Instant::now();
+        let t2 = now(cpu, origin);
         net = optim.step(LR, net, grads);
-        let t3 = Instant::now();
+        let t3 = now(cpu, origin);
         losses.push(value);
         // Step 0 is the warm-up.
         if i > 0 {
-            fwd.push((t1 - t0).as_secs_f64());
-            bwd.push((t2 - t1).as_secs_f64());
-            opt.push((t3 - t2).as_secs_f64());
-            total.push((t3 - t0).as_secs_f64());
+            fwd.push(t1 - t0);
+            bwd.push(t2 - t1);
+            opt.push(t3 - t2);
+            total.push(t3 - t0);
         }
     }
     eprintln!(
@@ -405,6 +444,7 @@ fn run(a: &Args) -> Result<(), BenchError> {
     let out = json!({
         "threads": threads,
         "rayon_num_threads_env": std::env::var("RAYON_NUM_THREADS").ok(),
+        "clock": if cpu_clock() { "cpu" } else { "wall" },
         "conv": conv,
         "step": steps,
     });

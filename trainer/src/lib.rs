@@ -5,6 +5,7 @@
 //! This crate is not the orchestration: it never touches Zenoh directly and knows nothing of
 //! sweeps. It is plain synchronous code, so that every part can be tested without a network.
 
+pub mod alloc;
 pub mod data;
 pub mod device;
 pub mod loss;
