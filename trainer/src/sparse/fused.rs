@@ -9,8 +9,13 @@
 //! recomputed from the saved input.
 //!
 //! Both are written once over any backend's primitive operations, so a GPU backend only has to
-//! be listed in the `backend_extension` attribute (and given the empty `impl`) to run them.
-//! Measured against the tensor-op composition in `benches/sparse_conv.rs`.
+//! be listed in the `backend_extension` attribute (and given the empty `impl`s of
+//! [`SparseConvBackend`] and [`SparseConvGrad`]) to run them. Flex overrides both with kernels on
+//! its raw storage (`raw`: reused gather buffers, one GEMM per offset, scatter-add into the
+//! output slice), for f32 and f64; other dtypes take the primitive path. Measured against the
+//! tensor-op composition in `benches/sparse_conv.rs`.
+
+mod raw;
 
 use burn::backend::autodiff::Autodiff;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
@@ -19,7 +24,7 @@ use burn::backend::autodiff::grads::Gradients;
 use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::tensor::{FloatTensor, IntTensor};
 use burn::backend::{Backend, Flex, TensorMetadata, backend_extension};
-use burn::tensor::{FloatDType, IndexingUpdateOp, Shape, Slice};
+use burn::tensor::{DType, FloatDType, IndexingUpdateOp, Shape, Slice};
 
 /// The fused sparse convolution as a backend extension.
 #[backend_extension(Flex, Autodiff)]
@@ -45,7 +50,80 @@ pub trait SparseConvBackend: Backend {
     }
 }
 
-impl SparseConvBackend for Flex {}
+impl SparseConvBackend for Flex {
+    fn sparse_conv_fused(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        inputs: IntTensor<Self>,
+        outputs: IntTensor<Self>,
+        offsets: Vec<[usize; 3]>,
+        identity: Option<usize>,
+        num_outputs: usize,
+    ) -> FloatTensor<Self> {
+        match raw_dtype(&x, &weight) {
+            Some(dtype) => {
+                let map = raw::Map::new(&inputs, &outputs, &offsets, identity);
+                match dtype {
+                    RawDType::F32 => raw::forward::<f32>(x, weight, &map, num_outputs),
+                    RawDType::F64 => raw::forward::<f64>(x, weight, &map, num_outputs),
+                }
+            }
+            None => {
+                let map = Pairs::<Self> { inputs, outputs, offsets, identity };
+                forward::<Self>(x, weight, &map, num_outputs)
+            }
+        }
+    }
+}
+
+/// The dtypes the raw flex kernels run on.
+enum RawDType {
+    F32,
+    F64,
+}
+
+/// Which raw kernel fits `x` and `weight`, if any.
+fn raw_dtype(x: &FloatTensor<Flex>, weight: &FloatTensor<Flex>) -> Option<RawDType> {
+    match (x.dtype(), weight.dtype()) {
+        (DType::F32, DType::F32) => Some(RawDType::F32),
+        (DType::F64, DType::F64) => Some(RawDType::F64),
+        _ => None,
+    }
+}
+
+/// The backward of [`SparseConvBackend::sparse_conv_fused`], for the autodiff wrapper: by
+/// default written over the backend's primitives; flex overrides it with its raw kernels.
+pub trait SparseConvGrad: Backend {
+    /// `(dL/dx, dL/dW)` for `g = dL/d out`, each only when wanted.
+    fn sparse_conv_fused_grad(
+        saved: &SavedConv<Self>,
+        g: FloatTensor<Self>,
+        want_x: bool,
+        want_w: bool,
+    ) -> (Option<FloatTensor<Self>>, Option<FloatTensor<Self>>) {
+        backward::<Self>(saved, g, want_x, want_w)
+    }
+}
+
+impl SparseConvGrad for Flex {
+    fn sparse_conv_fused_grad(
+        s: &SavedConv<Self>,
+        g: FloatTensor<Self>,
+        want_x: bool,
+        want_w: bool,
+    ) -> (Option<FloatTensor<Self>>, Option<FloatTensor<Self>>) {
+        let Some(dtype) = raw_dtype(&s.x, &s.weight).filter(|_| g.dtype() == s.x.dtype()) else {
+            return backward::<Self>(s, g, want_x, want_w);
+        };
+        let m = &s.map;
+        let map = raw::Map::new(&m.inputs, &m.outputs, &m.offsets, m.identity);
+        let (x, w) = (s.x.clone(), s.weight.clone());
+        match dtype {
+            RawDType::F32 => raw::backward::<f32>(x, w, &map, g, want_x, want_w),
+            RawDType::F64 => raw::backward::<f64>(x, w, &map, g, want_x, want_w),
+        }
+    }
+}
 
 /// `W_k` as a `[C_in, C_out]` matrix.
 fn kernel<B: Backend>(weight: &FloatTensor<B>, k: usize) -> FloatTensor<B> {
@@ -103,7 +181,7 @@ fn forward<B: Backend>(
 
 /// What the backward needs: the inputs (not the gathered rows: they are recomputed).
 #[derive(Debug, Clone)]
-struct Saved<B: Backend> {
+pub struct SavedConv<B: Backend> {
     x: FloatTensor<B>,
     weight: FloatTensor<B>,
     map: Pairs<B>,
@@ -111,7 +189,7 @@ struct Saved<B: Backend> {
 
 /// `(dL/dx, dL/dW)` for `g = dL/d out`.
 fn backward<B: Backend>(
-    s: &Saved<B>,
+    s: &SavedConv<B>,
     g: FloatTensor<B>,
     want_x: bool,
     want_w: bool,
@@ -158,8 +236,8 @@ fn backward<B: Backend>(
 #[derive(Debug)]
 struct SparseConvBackward;
 
-impl<B: Backend> Backward<B, 2> for SparseConvBackward {
-    type State = Saved<B>;
+impl<B: Backend + SparseConvGrad> Backward<B, 2> for SparseConvBackward {
+    type State = SavedConv<B>;
 
     fn backward(
         self,
@@ -169,7 +247,7 @@ impl<B: Backend> Backward<B, 2> for SparseConvBackward {
     ) {
         let [node_x, node_w] = ops.parents;
         let g = grads.consume::<B>(&ops.node);
-        let (gx, gw) = backward::<B>(&ops.state, g, node_x.is_some(), node_w.is_some());
+        let (gx, gw) = B::sparse_conv_fused_grad(&ops.state, g, node_x.is_some(), node_w.is_some());
         if let (Some(node), Some(gx)) = (node_x, gx) {
             grads.register::<B>(node.id, gx);
         }
@@ -179,7 +257,9 @@ impl<B: Backend> Backward<B, 2> for SparseConvBackward {
     }
 }
 
-impl<B: Backend + SparseConvBackend, C: CheckpointStrategy> SparseConvBackend for Autodiff<B, C> {
+impl<B: Backend + SparseConvBackend + SparseConvGrad, C: CheckpointStrategy> SparseConvBackend
+    for Autodiff<B, C>
+{
     fn sparse_conv_fused(
         x: FloatTensor<Self>,
         weight: FloatTensor<Self>,
@@ -192,7 +272,7 @@ impl<B: Backend + SparseConvBackend, C: CheckpointStrategy> SparseConvBackend fo
         match SparseConvBackward.prepare::<C>([x.node(), weight.node()]).compute_bound().stateful()
         {
             OpsKind::Tracked(prep) => {
-                let saved = Saved::<B> {
+                let saved = SavedConv::<B> {
                     x: x.primitive().clone(),
                     weight: weight.primitive().clone(),
                     map: Pairs {
@@ -222,6 +302,161 @@ impl<B: Backend + SparseConvBackend, C: CheckpointStrategy> SparseConvBackend fo
                 identity,
                 num_outputs,
             )),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::data::rng::SplitMix64;
+    use crate::sparse::testing::max_rel;
+    use burn::backend::flex::FlexTensor;
+    use burn::tensor::TensorData;
+
+    /// A random kernel map: per offset a random number of pairs, each offset's output rows
+    /// unique; `ascending` lists pairs in ascending row order (the data layer's invariant, the
+    /// parallel scatter path), otherwise in random order (the one-thread fallback).
+    struct RandomMap {
+        inputs: Vec<i32>,
+        outputs: Vec<i32>,
+        offsets: Vec<[usize; 3]>,
+        identity: Option<usize>,
+    }
+
+    fn random_map(
+        rng: &mut SplitMix64,
+        n: [usize; 2],
+        kv: usize,
+        identity: bool,
+        ascending: bool,
+    ) -> RandomMap {
+        let [n_in, n_out] = n;
+        let (mut inputs, mut outputs, mut offsets) = (Vec::new(), Vec::new(), Vec::new());
+        let identity = identity.then_some(kv / 2);
+        for k in (0..kv).filter(|&k| Some(k) != identity) {
+            let len = rng.below(n_in.min(n_out) as u64 + 1) as usize;
+            if len == 0 {
+                continue;
+            }
+            let mut pick = |n: usize| {
+                let mut rows: Vec<i32> = (0..n as i32).collect();
+                rng.shuffle(&mut rows);
+                rows.truncate(len);
+                rows.sort_unstable();
+                rows
+            };
+            let (i, mut o) = (pick(n_in), pick(n_out));
+            if !ascending {
+                rng.shuffle(&mut o);
+            }
+            offsets.push([k, inputs.len(), len]);
+            inputs.extend(i);
+            outputs.extend(o);
+        }
+        RandomMap { inputs, outputs, offsets, identity }
+    }
+
+    fn float(v: Vec<f32>, shape: &[usize]) -> FlexTensor {
+        FlexTensor::from_data(TensorData::new(v, shape.to_vec()))
+    }
+
+    fn int(v: &[i32]) -> FlexTensor {
+        FlexTensor::from_data(TensorData::new(v.to_vec(), [v.len()]))
+    }
+
+    fn host(t: FlexTensor) -> Vec<f32> {
+        t.into_data().try_into_vec::<f32>().expect("f32 tensor")
+    }
+
+    fn randoms(rng: &mut SplitMix64, n: usize) -> Vec<f32> {
+        (0..n).map(|_| rng.range_f64(-1.0, 1.0) as f32).collect()
+    }
+
+    /// The raw flex kernels (forward, dL/dx, dL/dW) equal the same sums over burn primitives
+    /// (the generic `forward` / `backward`) to 1e-6 on random maps, with and without an identity
+    /// offset, ascending and shuffled pairs, and give bit-identical results at 1 and 2 threads.
+    #[test]
+    fn raw_kernels_equal_the_primitive_reference_at_one_and_two_threads() {
+        let mut rng = SplitMix64::new(21);
+        let cases = [
+            ([700, 700], 27, true, true, (16, 24)),
+            ([900, 300], 8, false, true, (8, 16)),
+            ([300, 900], 8, false, true, (16, 8)),
+            ([800, 800], 27, true, false, (12, 12)),
+            ([5, 7], 27, false, false, (3, 2)),
+        ];
+        for (n, kv, identity, ascending, (cin, cout)) in cases {
+            let m = random_map(&mut rng, n, kv, identity, ascending);
+            let n_out = n[1];
+            let x = randoms(&mut rng, n[0] * cin);
+            let w = randoms(&mut rng, kv * cin * cout);
+            let g = randoms(&mut rng, n_out * cout);
+            let saved = SavedConv::<Flex> {
+                x: float(x, &[n[0], cin]),
+                weight: float(w, &[kv, cin, cout]),
+                map: Pairs {
+                    inputs: int(&m.inputs),
+                    outputs: int(&m.outputs),
+                    offsets: m.offsets.clone(),
+                    identity: m.identity,
+                },
+            };
+            let want_y =
+                host(forward::<Flex>(saved.x.clone(), saved.weight.clone(), &saved.map, n_out));
+            let (want_gx, want_gw) =
+                backward::<Flex>(&saved, float(g.clone(), &[n_out, cout]), true, true);
+            let (want_gx, want_gw) = (host(want_gx.expect("dL/dx")), host(want_gw.expect("dL/dW")));
+            let run = || {
+                let y = <Flex as SparseConvBackend>::sparse_conv_fused(
+                    saved.x.clone(),
+                    saved.weight.clone(),
+                    saved.map.inputs.clone(),
+                    saved.map.outputs.clone(),
+                    saved.map.offsets.clone(),
+                    saved.map.identity,
+                    n_out,
+                );
+                let (gx, gw) = Flex::sparse_conv_fused_grad(
+                    &saved,
+                    float(g.clone(), &[n_out, cout]),
+                    true,
+                    true,
+                );
+                (host(y), host(gx.expect("dL/dx")), host(gw.expect("dL/dW")))
+            };
+            let pool = |t| rayon::ThreadPoolBuilder::new().num_threads(t).build().expect("pool");
+            let one = pool(1).install(run);
+            let two = pool(2).install(run);
+            assert_eq!(one, two, "{n:?}: 1 and 2 threads differ");
+            let (y, gx, gw) = one;
+            let tag = format!("{n:?} k{kv} identity {identity} ascending {ascending}");
+            assert!(want_y.iter().any(|v| *v != 0.0), "{tag}: trivial case");
+            assert!(max_rel(&y, &want_y) <= 1e-6, "{tag}: forward {}", max_rel(&y, &want_y));
+            assert!(max_rel(&gx, &want_gx) <= 1e-6, "{tag}: dL/dx {}", max_rel(&gx, &want_gx));
+            assert!(max_rel(&gw, &want_gw) <= 1e-6, "{tag}: dL/dW {}", max_rel(&gw, &want_gw));
+        }
+    }
+
+    /// Only one gradient wanted: the raw backward returns exactly that one.
+    #[test]
+    fn raw_backward_returns_only_the_wanted_gradients() {
+        let mut rng = SplitMix64::new(5);
+        let m = random_map(&mut rng, [40, 40], 27, true, true);
+        let saved = SavedConv::<Flex> {
+            x: float(randoms(&mut rng, 40 * 4), &[40, 4]),
+            weight: float(randoms(&mut rng, 27 * 4 * 3), &[27, 4, 3]),
+            map: Pairs {
+                inputs: int(&m.inputs),
+                outputs: int(&m.outputs),
+                offsets: m.offsets,
+                identity: m.identity,
+            },
+        };
+        let g = float(randoms(&mut rng, 40 * 3), &[40, 3]);
+        for (want_x, want_w) in [(true, false), (false, true)] {
+            let (gx, gw) = Flex::sparse_conv_fused_grad(&saved, g.clone(), want_x, want_w);
+            assert_eq!((gx.is_some(), gw.is_some()), (want_x, want_w));
         }
     }
 }
