@@ -13,6 +13,7 @@ pub mod fused;
 pub mod init;
 pub mod map;
 pub mod norm;
+pub mod norm_fused;
 pub mod tensor;
 #[cfg(test)]
 pub(crate) mod testing;

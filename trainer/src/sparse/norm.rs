@@ -5,14 +5,18 @@
 //! Training (an autodiff device and the layer's training flag on) uses the batch statistics and
 //! updates running ones with momentum 0.1, as PyTorch's `BatchNorm1d` does: the running variance
 //! takes the unbiased estimate `var · N / (N − 1)`, the normalisation the biased one. Evaluation
-//! uses the running statistics.
+//! uses the running statistics. On flex, training-mode normalisation is one backend operation
+//! with its own backward (`norm_fused`); elsewhere burn's `batch_norm_train`.
 
+use burn::backend::Dispatch;
 use burn::module::{Flag, Module, Param, RunningState};
 use burn::tensor::module::{batch_norm, batch_norm_train};
 use burn::tensor::{Device, Tensor};
 
+use super::conv::runs_fused;
 use super::error::SparseError;
 use super::init::param;
+use super::norm_fused::RowNormBackend;
 use super::tensor::SparseTensor;
 
 /// PyTorch's default `BatchNorm` ε.
@@ -94,7 +98,12 @@ impl SparseBatchNorm {
 
     fn forward_train(&self, feats: Tensor<2>, n: usize) -> Tensor<2> {
         let device = feats.device();
-        let r = batch_norm_train(feats, self.gamma.val(), self.beta.val(), self.epsilon);
+        let r = if runs_fused(&device) {
+            row_batch_norm(feats, self.gamma.val(), self.beta.val(), self.epsilon)
+        } else {
+            let r = batch_norm_train(feats, self.gamma.val(), self.beta.val(), self.epsilon);
+            Normalised { output: r.output, mean: r.mean, variance: r.variance }
+        };
         let m = self.momentum;
         let unbiased = n as f64 / (n - 1) as f64;
         let mean = self
@@ -116,6 +125,32 @@ impl SparseBatchNorm {
         self.running_mean.value_sync();
         self.running_var.value_sync();
         r.output
+    }
+}
+
+/// The output of training-mode batch norm and the batch statistics it used.
+struct Normalised {
+    output: Tensor<2>,
+    mean: Tensor<1>,
+    variance: Tensor<1>,
+}
+
+/// Training-mode batch norm through the fused flex operation ([`super::norm_fused`]).
+fn row_batch_norm(feats: Tensor<2>, gamma: Tensor<1>, beta: Tensor<1>, epsilon: f64) -> Normalised {
+    let c = feats.dims()[1];
+    let moments = <Dispatch as RowNormBackend>::row_moments(feats.clone().into_dispatch());
+    let output = <Dispatch as RowNormBackend>::row_batch_norm(
+        feats.into_dispatch(),
+        gamma.into_dispatch(),
+        beta.into_dispatch(),
+        moments.clone(),
+        epsilon,
+    );
+    let moments = Tensor::<2>::from_dispatch(moments);
+    Normalised {
+        output: Tensor::from_dispatch(output),
+        mean: moments.clone().narrow(0, 0, 1).reshape([c]),
+        variance: moments.narrow(0, 1, 1).reshape([c]),
     }
 }
 
