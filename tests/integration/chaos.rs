@@ -14,6 +14,7 @@ use coordinator::artifacts::{ArtifactStore, StoreConfig};
 use coordinator::scheduler::{AttemptOutcome, RunStatus, Snapshot};
 use coordinator::store::Store;
 use protocol::{Id, Sha256};
+use trainer::data::rng::SplitMix64;
 
 use crate::cluster::{Cluster, Proc, Reference, SERIAL, metrics, reference};
 
@@ -32,30 +33,6 @@ const KILLS_PER_WORK: usize = 3;
 /// Attempt lease: killed peers are fenced by their vanished liveliness token long before.
 const LEASE_MS: u64 = 10_000;
 const POLL: Duration = Duration::from_millis(100);
-
-/// SplitMix64: the schedule's random numbers, from one seed.
-struct Rng(u64);
-
-impl Rng {
-    fn next(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        z ^ (z >> 31)
-    }
-
-    /// Uniform in `[lo, hi)`.
-    fn range(&mut self, lo: f64, hi: f64) -> f64 {
-        let unit = (self.next() >> 11) as f64 / (1u64 << 53) as f64;
-        lo + (hi - lo) * unit
-    }
-
-    /// Uniform in `0..n` (n > 0).
-    fn below(&mut self, n: usize) -> usize {
-        (self.next() % n as u64) as usize
-    }
-}
 
 /// What a peer process said it started last.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -216,7 +193,7 @@ fn a_sweep_survives_random_kills_of_peers_and_coordinator_restarts() {
     let reference: Reference = reference(SWEEP);
     let seed = seed();
     println!("chaos seed {seed}; the reference sweep took {:.1?}", reference.wall);
-    let mut rng = Rng(seed);
+    let mut rng = SplitMix64::new(seed);
     let mut chronicle = Chronicle { seed, start: Instant::now(), lines: Vec::new() };
 
     let mut c = Cluster::new(SWEEP, "chaos");
@@ -226,8 +203,10 @@ fn a_sweep_survives_random_kills_of_peers_and_coordinator_restarts() {
     let gap = (reference.wall / 45).clamp(Duration::from_millis(300), Duration::from_secs(3));
     // The coordinator dies at random points of the sweep's progress: early in training, in the
     // middle, and late (most runs trained, evaluations going on).
-    let mut coordinator_kills: Vec<f64> =
-        [(0.05, 0.2), (0.35, 0.5), (0.65, 0.8)].iter().map(|&(lo, hi)| rng.range(lo, hi)).collect();
+    let mut coordinator_kills: Vec<f64> = [(0.05, 0.2), (0.35, 0.5), (0.65, 0.8)]
+        .iter()
+        .map(|&(lo, hi)| rng.range_f64(lo, hi))
+        .collect();
     coordinator_kills.reverse();
     chronicle.note(format!(
         "kill gap ~{gap:.1?}, coordinator kills at progress {coordinator_kills:.2?}"
@@ -256,7 +235,7 @@ fn a_sweep_survives_random_kills_of_peers_and_coordinator_restarts() {
     }
     let (mut kills, mut restarts) = (0usize, 0usize);
     let mut kills_by_role: BTreeMap<&str, usize> = BTreeMap::new();
-    let mut next_kill = Instant::now() + gap.mul_f64(rng.range(0.5, 1.5));
+    let mut next_kill = Instant::now() + gap.mul_f64(rng.range_f64(0.5, 1.5));
     // The hard bound: the soak takes about twice the uninterrupted sweep.
     let limit = reference.wall * 4 + Duration::from_secs(60);
     let start = Instant::now();
@@ -327,7 +306,7 @@ fn a_sweep_survives_random_kills_of_peers_and_coordinator_restarts() {
                 s.metrics.len()
             ));
             coordinator = None;
-            coordinator_restart_at = Some(now + Duration::from_secs_f64(rng.range(0.3, 2.0)));
+            coordinator_restart_at = Some(now + Duration::from_secs_f64(rng.range_f64(0.3, 2.0)));
         }
 
         if now >= next_kill && !all_done {
@@ -340,9 +319,9 @@ fn a_sweep_survives_random_kills_of_peers_and_coordinator_restarts() {
                 })
                 .collect();
             if busy.is_empty() {
-                next_kill = now + gap.mul_f64(rng.range(0.05, 0.3));
+                next_kill = now + gap.mul_f64(rng.range_f64(0.05, 0.3));
             } else {
-                let (i, held) = busy[rng.below(busy.len())];
+                let (i, held) = busy[rng.below(busy.len() as u64) as usize];
                 let seat = &mut seats[i];
                 let mut p = seat.proc.take().expect("a busy seat has a process");
                 p.kill();
@@ -354,10 +333,10 @@ fn a_sweep_survives_random_kills_of_peers_and_coordinator_restarts() {
                     p.name,
                     held.describe()
                 ));
-                seat.restart_at = Some(now + Duration::from_secs_f64(rng.range(0.0, 0.8)));
+                seat.restart_at = Some(now + Duration::from_secs_f64(rng.range_f64(0.0, 0.8)));
                 let behind = (kills as f64) < (MIN_KILLS + 6) as f64 * progress;
                 let pace = if behind { 0.35 } else { 1.0 };
-                next_kill = now + gap.mul_f64(pace * rng.range(0.3, 1.7));
+                next_kill = now + gap.mul_f64(pace * rng.range_f64(0.3, 1.7));
             }
         }
         std::thread::sleep(POLL);

@@ -20,6 +20,7 @@ use protocol::{
     PeerHello, Progress, RefusalKind, Role, RunFailed, RunFinished, Sha256, Work, WorkRequest,
 };
 use sha2::Digest as _;
+use trainer::data::rng::SplitMix64;
 use uuid::Uuid;
 
 use super::*;
@@ -519,21 +520,9 @@ fn recount(s: &Scheduler) -> Counts {
     c
 }
 
-/// A SplitMix64 stream, so the randomised test needs no crate and repeats exactly.
-struct Rng(u64);
-
-impl Rng {
-    fn next(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        z ^ (z >> 31)
-    }
-
-    fn below(&mut self, n: usize) -> usize {
-        (self.next() % n as u64) as usize
-    }
+/// Uniform in `0..n` (`n > 0`).
+fn below(rng: &mut SplitMix64, n: usize) -> usize {
+    rng.below(n as u64) as usize
 }
 
 /// Random peers doing random things, some of them stale or nonsense. After every step: no work
@@ -574,7 +563,7 @@ fn random_schedule(seed: u64, runs: &[Run]) -> Vec<Action> {
     let mut config = config_of("lease=300 max-failures=3 backoff=20 backoff-max=80 idle=10");
     config.sweep = "random".into();
     let mut h = Harness::new(config, runs.to_vec());
-    let mut rng = Rng(seed);
+    let mut rng = SplitMix64::new(seed);
     let peers = ["t1", "t2", "e1", "e2"];
     // Every attempt handed out so far, so the peers can quote old (stale) ones.
     let mut handed: Vec<(Attempt, Option<(Id, u32)>)> = Vec::new();
@@ -583,27 +572,27 @@ fn random_schedule(seed: u64, runs: &[Run]) -> Vec<Action> {
     let mut log = Vec::new();
     let mut now = 0;
     for _ in 0..160 {
-        now += rng.below(60) as u64;
-        let peer = peers[rng.below(peers.len())];
+        now += rng.below(60);
+        let peer = peers[below(&mut rng, peers.len())];
         let asked = peer_id(peer);
         // Mostly one of the latest attempts (live ones), sometimes any old one (stale).
-        let pick = |rng: &mut Rng| {
+        let pick = |rng: &mut SplitMix64| {
             let n = handed.len();
             (n > 0).then(|| {
-                if rng.below(4) > 0 {
-                    handed[n - 1 - rng.below(n.min(4))]
+                if below(rng, 4) > 0 {
+                    handed[n - 1 - below(rng, n.min(4))]
                 } else {
-                    handed[rng.below(n)]
+                    handed[below(rng, n)]
                 }
             })
         };
-        let event = match rng.below(17) {
+        let event = match below(&mut rng, 17) {
             0 | 1 => Event::Hello(PeerHello {
                 peer: peer_id(peer),
                 role: if peer.starts_with('t') { Role::Trainer } else { Role::Evaluator },
                 device: Device::Cpu,
                 cores: 1,
-                slots: 1 + rng.below(2) as u32,
+                slots: 1 + below(&mut rng, 2) as u32,
                 datasets: Vec::new(),
                 software: "random".into(),
             }),
@@ -624,7 +613,7 @@ fn random_schedule(seed: u64, runs: &[Run]) -> Vec<Action> {
             },
             8 | 9 => match pick(&mut rng) {
                 Some((attempt, None)) => {
-                    let step = 10 * (1 + rng.below(2) as u64);
+                    let step = 10 * (1 + rng.below(2));
                     Event::CheckpointStored {
                         attempt,
                         checkpoint: checkpoint(attempt.work, step),
@@ -636,7 +625,7 @@ fn random_schedule(seed: u64, runs: &[Run]) -> Vec<Action> {
             10..=12 => match pick(&mut rng) {
                 Some((attempt, None)) => Event::RunFinished(RunFinished {
                     attempt,
-                    checkpoint: checkpoint(attempt.work, 10 * (1 + rng.below(2) as u64)),
+                    checkpoint: checkpoint(attempt.work, 10 * (1 + rng.below(2))),
                 }),
                 Some((attempt, Some((run, target)))) => Event::EvalResult(EvalResult {
                     attempt,
@@ -653,7 +642,7 @@ fn random_schedule(seed: u64, runs: &[Run]) -> Vec<Action> {
                         [FailureKind::Diverged, FailureKind::Interrupted, FailureKind::Data];
                     Event::RunFailed(RunFailed {
                         attempt,
-                        failure: Failure { kind: kinds[rng.below(3)], text: String::new() },
+                        failure: Failure { kind: kinds[below(&mut rng, 3)], text: String::new() },
                     })
                 }
                 None => Event::Tick,
