@@ -184,27 +184,45 @@ pub fn curve_charts(c: &Collected, curves: &[CurvePoint]) -> Vec<Chart> {
                 points.iter().filter(|p| p.lr.is_finite()).map(|p| (p.step as f64, p.lr)).collect();
             let who = format!("{} (seed {})", row_name(c, g), r.seed);
             let stem = format!("{}-{}-seed{}", i + 1, slug(&row_name(c, g)), r.seed);
-            out.push(Chart {
-                name: format!("curves-{stem}"),
-                caption: format!("Training loss terms of {who}"),
-                kind: ChartKind::Line(LineChart {
-                    title: format!("Loss terms: {who}"),
-                    x_label: "step".to_string(),
-                    y_label: "loss".to_string(),
-                    series,
-                }),
-            });
-            out.push(Chart {
-                name: format!("lr-{stem}"),
-                caption: format!("Learning rate of {who}"),
-                kind: ChartKind::Line(LineChart {
-                    title: format!("Learning rate: {who}"),
-                    x_label: "step".to_string(),
-                    y_label: "lr".to_string(),
-                    series: vec![Series { name: "lr".to_string(), points: lr }],
-                }),
-            });
+            let lr = vec![Series { name: "lr".to_string(), points: lr }];
+            out.push(step_chart(
+                format!("curves-{stem}"),
+                "Training loss terms",
+                "Loss terms",
+                &who,
+                "loss",
+                series,
+            ));
+            out.push(step_chart(
+                format!("lr-{stem}"),
+                "Learning rate",
+                "Learning rate",
+                &who,
+                "lr",
+                lr,
+            ));
         }
     }
     out
+}
+
+/// A line chart of `series` against the training step, for the run `who`.
+fn step_chart(
+    name: String,
+    caption: &str,
+    title: &str,
+    who: &str,
+    y_label: &str,
+    series: Vec<Series>,
+) -> Chart {
+    Chart {
+        name,
+        caption: format!("{caption} of {who}"),
+        kind: ChartKind::Line(LineChart {
+            title: format!("{title}: {who}"),
+            x_label: "step".to_string(),
+            y_label: y_label.to_string(),
+            series,
+        }),
+    }
 }
