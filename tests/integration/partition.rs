@@ -97,23 +97,39 @@ impl Drop for Namespaces {
     }
 }
 
-#[test]
-fn a_trainer_cut_off_past_its_lease_is_fenced_and_rejoins_for_new_work() {
-    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+/// Three namespaces and a cluster for `sweep` whose coordinator listens on every address (the
+/// peers reach it through their gateways), or `None`, printing SKIPPED, where namespaces cannot
+/// be made.
+fn partitioned(sweep: &'static str, name: &'static str) -> Option<(Namespaces, Cluster)> {
     let namespaces = match Namespaces::new(3) {
         Ok(n) => n,
         Err(why) => {
             println!("SKIPPED: cannot make network namespaces (needs root and iproute2): {why}");
-            return;
+            return None;
         }
     };
+    let mut c = Cluster::new(sweep, name);
+    c.listen = format!("tcp/0.0.0.0:{}", port(&c));
+    Some((namespaces, c))
+}
+
+/// The coordinator's port.
+fn port(c: &Cluster) -> String {
+    c.endpoint.rsplit(':').next().expect("tcp/ADDR:PORT").to_string()
+}
+
+/// The endpoint a peer in `ns` connects to.
+fn endpoint_from(ns: &Netns, c: &Cluster) -> String {
+    format!("tcp/{}:{}", ns.gateway, port(c))
+}
+
+#[test]
+fn a_trainer_cut_off_past_its_lease_is_fenced_and_rejoins_for_new_work() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let Some((namespaces, c)) = partitioned(SWEEP, "partition") else { return };
     let [ns_a, ns_b, ns_e] = &namespaces.0[..] else { unreachable!("three namespaces") };
     let reference = reference(SWEEP);
     let start = Instant::now();
-    let mut c = Cluster::new(SWEEP, "partition");
-    let port = c.endpoint.rsplit(':').next().expect("tcp/ADDR:PORT").to_string();
-    c.listen = format!("tcp/0.0.0.0:{port}");
-    let connect = |ns: &Netns| format!("tcp/{}:{port}", ns.gateway);
     let mut timeline = Vec::new();
     let mut note = |text: String| {
         println!("{:6.2}s  {text}", start.elapsed().as_secs_f64());
@@ -121,8 +137,8 @@ fn a_trainer_cut_off_past_its_lease_is_fenced_and_rejoins_for_new_work() {
     };
 
     let mut coordinator = c.coordinator("coordinator", LEASE_MS);
-    let a = c.peer_in("trainer-a", "trainer", Some(&ns_a.name), &connect(ns_a));
-    let _e = c.peer_in("evaluator", "evaluator", Some(&ns_e.name), &connect(ns_e));
+    let a = c.peer_in("trainer-a", "trainer", Some(&ns_a.name), &endpoint_from(ns_a, &c));
+    let _e = c.peer_in("evaluator", "evaluator", Some(&ns_e.name), &endpoint_from(ns_e, &c));
     let run = run_with_checkpoint(&c);
     let s = c.snapshot().expect("the store is readable");
     let first = s.attempts.iter().find(|x| x.run == run).expect("trainer-a's attempt").clone();
@@ -162,7 +178,7 @@ fn a_trainer_cut_off_past_its_lease_is_fenced_and_rejoins_for_new_work() {
 
     // Once the retry backoff (1 s) is over the run is the first pending one: trainer-b takes it.
     std::thread::sleep(Duration::from_millis(1_500).saturating_sub(fenced_at.elapsed()));
-    let b = c.peer_in("trainer-b", "trainer", Some(&ns_b.name), &connect(ns_b));
+    let b = c.peer_in("trainer-b", "trainer", Some(&ns_b.name), &endpoint_from(ns_b, &c));
     let takeover = wait_until(LIMIT, || {
         let s = c.snapshot()?;
         s.attempts
@@ -230,25 +246,15 @@ const EVAL_SWEEP: &str = "tests/sweeps/partition-eval.yaml";
 #[test]
 fn an_evaluator_cut_off_mid_evaluation_has_its_late_score_refused() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let namespaces = match Namespaces::new(3) {
-        Ok(n) => n,
-        Err(why) => {
-            println!("SKIPPED: cannot make network namespaces (needs root and iproute2): {why}");
-            return;
-        }
-    };
+    let Some((namespaces, c)) = partitioned(EVAL_SWEEP, "partition-eval") else { return };
     let [ns_t, ns_1, ns_2] = &namespaces.0[..] else { unreachable!("three namespaces") };
     let reference = reference(EVAL_SWEEP);
     let start = Instant::now();
-    let mut c = Cluster::new(EVAL_SWEEP, "partition-eval");
-    let port = c.endpoint.rsplit(':').next().expect("tcp/ADDR:PORT").to_string();
-    c.listen = format!("tcp/0.0.0.0:{port}");
-    let connect = |ns: &Netns| format!("tcp/{}:{port}", ns.gateway);
     let note = |text: String| println!("{:6.2}s  {text}", start.elapsed().as_secs_f64());
 
     let mut coordinator = c.coordinator("coordinator", LEASE_MS);
-    let _t = c.peer_in("trainer", "trainer", Some(&ns_t.name), &connect(ns_t));
-    let e1 = c.peer_in("evaluator-1", "evaluator", Some(&ns_1.name), &connect(ns_1));
+    let _t = c.peer_in("trainer", "trainer", Some(&ns_t.name), &endpoint_from(ns_t, &c));
+    let e1 = c.peer_in("evaluator-1", "evaluator", Some(&ns_1.name), &endpoint_from(ns_1, &c));
     wait_until(LIMIT, || e1.log().contains(" evaluating run=").then_some(()))
         .expect("evaluator-1 started an evaluation");
     // Past the checkpoint's fetch, into the inference (16 scans: seconds).
@@ -274,7 +280,7 @@ fn an_evaluator_cut_off_mid_evaluation_has_its_late_score_refused() {
         matches!(outcome, AttemptOutcome::Lost | AttemptOutcome::Expired),
         "the cut-off attempt ended as {outcome:?}"
     );
-    let e2 = c.peer_in("evaluator-2", "evaluator", Some(&ns_2.name), &connect(ns_2));
+    let e2 = c.peer_in("evaluator-2", "evaluator", Some(&ns_2.name), &endpoint_from(ns_2, &c));
     wait_until(LIMIT, || {
         let s = c.snapshot()?;
         s.attempts
