@@ -191,12 +191,13 @@ mod tests {
         let eval = bn.valid();
         let plain = Device::flex();
         let y = values(eval.forward(&input(&plain)).expect("channels fit").into_feats());
-        assert_close(
-            &[y[0], y[1]],
-            &[0.7 / (1.15f64 + 1e-5).sqrt(), 1.7 / (1.4f64 + 1e-5).sqrt()],
-            1e-6,
-            "eval",
-        );
+        let want: Vec<f64> = [(1.0, 2.0), (2.0, 2.0), (3.0, 2.0), (4.0, 2.0), (5.0, 7.0)]
+            .iter()
+            .flat_map(|&(a, b)| {
+                [(a - 0.3) / (1.15f64 + 1e-5).sqrt(), (b - 0.3) / (1.4f64 + 1e-5).sqrt()]
+            })
+            .collect();
+        assert_close(&y, &want, 1e-6, "eval");
         // …and leaves them alone.
         assert_close(
             &values(eval.running_mean.value_sync()),
