@@ -10,7 +10,7 @@
 
 use burn::backend::Dispatch;
 use burn::module::{Flag, Module, Param, RunningState};
-use burn::tensor::module::{batch_norm, batch_norm_train};
+use burn::tensor::module::{BatchNormTrainOutput, batch_norm, batch_norm_train};
 use burn::tensor::{Device, Tensor};
 
 use super::conv::runs_fused;
@@ -98,12 +98,8 @@ impl SparseBatchNorm {
 
     fn forward_train(&self, feats: Tensor<2>, n: usize) -> Tensor<2> {
         let device = feats.device();
-        let r = if runs_fused(&device) {
-            row_batch_norm(feats, self.gamma.val(), self.beta.val(), self.epsilon)
-        } else {
-            let r = batch_norm_train(feats, self.gamma.val(), self.beta.val(), self.epsilon);
-            Normalised { output: r.output, mean: r.mean, variance: r.variance }
-        };
+        let norm = if runs_fused(&device) { row_batch_norm } else { batch_norm_train };
+        let r = norm(feats, self.gamma.val(), self.beta.val(), self.epsilon);
         let m = self.momentum;
         let unbiased = n as f64 / (n - 1) as f64;
         let mean = self
@@ -128,15 +124,14 @@ impl SparseBatchNorm {
     }
 }
 
-/// The output of training-mode batch norm and the batch statistics it used.
-struct Normalised {
-    output: Tensor<2>,
-    mean: Tensor<1>,
-    variance: Tensor<1>,
-}
-
-/// Training-mode batch norm through the fused flex operation ([`super::norm_fused`]).
-fn row_batch_norm(feats: Tensor<2>, gamma: Tensor<1>, beta: Tensor<1>, epsilon: f64) -> Normalised {
+/// Training-mode batch norm through the fused flex operation ([`super::norm_fused`]), returning
+/// what burn's `batch_norm_train` returns.
+fn row_batch_norm(
+    feats: Tensor<2>,
+    gamma: Tensor<1>,
+    beta: Tensor<1>,
+    epsilon: f64,
+) -> BatchNormTrainOutput<2> {
     let c = feats.dims()[1];
     let moments = <Dispatch as RowNormBackend>::row_moments(feats.clone().into_dispatch());
     let output = <Dispatch as RowNormBackend>::row_batch_norm(
@@ -147,7 +142,7 @@ fn row_batch_norm(feats: Tensor<2>, gamma: Tensor<1>, beta: Tensor<1>, epsilon: 
         epsilon,
     );
     let moments = Tensor::<2>::from_dispatch(moments);
-    Normalised {
+    BatchNormTrainOutput {
         output: Tensor::from_dispatch(output),
         mean: moments.clone().narrow(0, 0, 1).reshape([c]),
         variance: moments.narrow(0, 1, 1).reshape([c]),

@@ -18,7 +18,6 @@ use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
 use burn::backend::autodiff::grads::Gradients;
 use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::flex::FlexTensor;
-use burn::backend::ops::ModuleOps;
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{
     AutodiffBackend, Backend, DType, Flex, TensorData, TensorMetadata, backend_extension,
@@ -51,8 +50,7 @@ pub trait RowNormBackend: Backend {
         moments: FloatTensor<Self>,
         epsilon: f64,
     ) -> FloatTensor<Self> {
-        let (mean, var) = split_moments::<Self>(moments);
-        Self::batch_norm(x, gamma, beta, mean, var, epsilon)
+        generic_norm::<Self>(x, gamma, beta, moments, epsilon)
     }
 }
 
@@ -90,6 +88,17 @@ fn generic_moments<B: Backend>(x: FloatTensor<B>) -> FloatTensor<B> {
     let centred = B::float_sub(x, mean.clone());
     let var = B::float_mean_dim(B::float_mul(centred.clone(), centred), 0);
     B::float_cat(vec![mean, var], 0)
+}
+
+fn generic_norm<B: Backend>(
+    x: FloatTensor<B>,
+    gamma: FloatTensor<B>,
+    beta: FloatTensor<B>,
+    moments: FloatTensor<B>,
+    epsilon: f64,
+) -> FloatTensor<B> {
+    let (mean, var) = split_moments::<B>(moments);
+    B::batch_norm(x, gamma, beta, mean, var, epsilon)
 }
 
 fn generic_grad<B: Backend>(s: &SavedNorm<B>, g: FloatTensor<B>) -> [FloatTensor<B>; 3] {
@@ -149,13 +158,8 @@ impl RowNormBackend for Flex {
         let sum = column_sums(xs, xs, c, |x, _, _| x);
         let mean: Vec<f64> = sum.iter().map(|s| s * inv_n).collect();
         let squares = column_sums(xs, xs, c, |x, _, j| (x - mean[j]) * (x - mean[j]));
-        let out = mean
-            .iter()
-            .chain(&squares)
-            .zip(std::iter::repeat_n(1.0, c).chain(std::iter::repeat_n(inv_n, c)))
-            .map(|(&v, w)| (v * w) as f32)
-            .collect();
-        tensor(out, [2, c])
+        let var = squares.iter().map(|s| s * inv_n);
+        tensor(mean.iter().copied().chain(var).map(|v| v as f32).collect(), [2, c])
     }
 
     fn row_batch_norm(
@@ -168,8 +172,7 @@ impl RowNormBackend for Flex {
         let (Some(xr), Some(gr), Some(br), Some(mr)) =
             (f32_rows(&x), f32_rows(&gamma), f32_rows(&beta), f32_rows(&moments))
         else {
-            let (mean, var) = split_moments::<Self>(moments);
-            return Self::batch_norm(x, gamma, beta, mean, var, epsilon);
+            return generic_norm::<Self>(x, gamma, beta, moments, epsilon);
         };
         let [n, c] = [xr.shape()[0], xr.shape()[1]];
         let (gamma, beta, m) = (view(&gr), view(&br), view(&mr));
@@ -214,7 +217,6 @@ impl RowNormGrad for Flex {
         let a = per_channel(&|j| f64::from(gamma[j]) * inv_std[j]);
         let mean_g = per_channel(&|j| dbeta[j] * inv_n);
         let s = per_channel(&|j| dgamma[j] * inv_n * inv_std[j]);
-        let mu = &mean;
         let mut dx = vec![0.0f32; n * c];
         dx.par_chunks_mut(BLOCK_ROWS * c)
             .zip(xs.par_chunks(BLOCK_ROWS * c).zip(gs.par_chunks(BLOCK_ROWS * c)))
@@ -224,7 +226,7 @@ impl RowNormGrad for Flex {
                 {
                     for j in 0..c {
                         let centred =
-                            f64::from(g[j]) - mean_g[j] - (f64::from(x[j]) - mu[j]) * s[j];
+                            f64::from(g[j]) - mean_g[j] - (f64::from(x[j]) - mean[j]) * s[j];
                         o[j] = (a[j] * centred) as f32;
                     }
                 }
@@ -311,6 +313,7 @@ mod tests {
     use super::*;
     use crate::data::rng::SplitMix64;
     use crate::sparse::testing::max_rel;
+    use burn::backend::ops::ModuleOps;
     use burn::tensor::module::batch_norm_train;
     use burn::tensor::{Device, Tensor};
 
