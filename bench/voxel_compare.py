@@ -10,7 +10,7 @@ Work per scan (all three implementations do the same):
     their transposes: no extra work in any implementation).
 
 Implementations:
-  * rust    : `cargo bench -p trainer --bench voxel` (criterion medians, single thread);
+  * rust    : `cargo bench -p lidar --bench voxel` (criterion medians, single thread);
   * torch   : torch.unique + scatter_reduce voxelisation, kernel maps by a sort-join
               (torch.searchsorted on sorted packed keys, one search per kernel offset);
   * spconv  : spconv 2.x CPU: `PointToVoxel` voxelisation (+ torch scatter for labels) and
@@ -21,7 +21,7 @@ The Rust bench writes the cloud (bench/out/kitti_like_120k.{bin,label}) and its 
 and the same pairs (an order-independent checksum over coordinate pairs) next to its timings.
 
 Usage:
-  cargo bench -p trainer --bench voxel
+  cargo bench -p lidar --bench voxel
   bench/.venv/bin/python bench/voxel_compare.py [--threads 1 2] [--repeat 15]
 """
 
@@ -315,7 +315,7 @@ def main():
         ratio = f"{tt / rust_total:.2f}x" if rust_total else "-"
         print(f"{t:>7}  {name:<7} {'ok' if ok else 'DIFF':<6} {vox:>15} {n / tt:>15,.0f} {ratio:>11}")
     if not rust_total:
-        print("(no Rust numbers: run `cargo bench -p trainer --bench voxel` first)")
+        print("(no Rust numbers: run `cargo bench -p lidar --bench voxel` first)")
 
 
 if __name__ == "__main__":

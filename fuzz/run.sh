@@ -42,7 +42,7 @@ for t in "${targets[@]}"; do
     extra=()
     if [ "$t" = sweep ]; then
         # The malformed corpus is a seed too, and the format's words help the mutator.
-        extra=(../coordinator/tests/malformed -dict=sweep.dict)
+        extra=(../tests/malformed -dict=sweep.dict)
     fi
     set +e
     "target/$triple/release/$t" "$corpus" "seeds/$t" "${extra[@]}" \

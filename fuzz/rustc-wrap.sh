@@ -12,7 +12,7 @@ for arg in "$@"; do
     prev="$arg"
 done
 case "$crate" in
-    fuzz_protocol | fuzz_spec | fuzz_data | bincode | saphyr | saphyr_parser | serde_json | wire | sweep | readers)
+    protocol | spec | lidar | bincode | saphyr | saphyr_parser | serde_json | wire | sweep | readers)
         if [ -n "$target" ]; then
             # shellcheck disable=SC2086 # the flags are words
             exec "$rustc" "$@" $FUZZ_RUSTFLAGS

@@ -31,12 +31,12 @@ use std::hint::black_box;
 use std::time::{Duration, Instant};
 
 use coordinator::scheduler::{Action, Config, Event, Scheduler};
-use coordinator::spec::{self, Run};
 use criterion::{Criterion, criterion_group};
 use protocol::{
     Attempt, CheckpointRef, ConfusionMatrix, Device, EvalResult, Id, Message, PeerHello, Progress,
     Role, RunFinished, Work, WorkRequest, transfer,
 };
+use spec::Run;
 
 const RUNS: usize = 100_000;
 const TARGETS: usize = 2;

@@ -13,7 +13,6 @@
 //! - `fetch_32mib`: `transfer::fetch` of a stored checkpoint (its whole hash checked once, then
 //!   each chunk against its digest on both sides).
 
-use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -61,13 +60,17 @@ struct Fixture {
     keys: Keys,
     raw: Keys,
     store: Arc<Mutex<ArtifactStore>>,
-    dir: PathBuf,
+    /// The store's folder, removed when the fixture is dropped.
+    _dir: tempfile::TempDir,
 }
 
 /// A server session running the artifact store and a raw echo of 1 MiB payloads (on the
 /// `hello` key: up, on the `work` key: down), and a client session connected to it.
 async fn fixture() -> Fixture {
-    let dir = std::env::temp_dir().join(format!("transfer-bench-{}", std::process::id()));
+    let dir = tempfile::Builder::new()
+        .prefix("transfer-bench-")
+        .tempdir()
+        .expect("bench: make the store's folder");
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let server = Bus::open(&BusConfig { listen: vec![endpoint.clone()], ..BusConfig::default() })
         .await
@@ -77,7 +80,8 @@ async fn fixture() -> Fixture {
         .expect("bench: open the client session");
     let keys = Keys::new("bench").expect("bench: keys");
     let raw = Keys::new("bench-raw").expect("bench: keys");
-    let store = ArtifactStore::open(&dir, StoreConfig::default()).expect("bench: open the store");
+    let store =
+        ArtifactStore::open(dir.path(), StoreConfig::default()).expect("bench: open the store");
     let store = Arc::new(Mutex::new(store));
     let (server_keys, server_raw, server_store) = (keys.clone(), raw.clone(), Arc::clone(&store));
     tokio::spawn(async move {
@@ -117,7 +121,7 @@ async fn fixture() -> Fixture {
         assert!(start.elapsed() < Duration::from_secs(10), "bench: no route within 10 s");
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
-    Fixture { client, keys, raw, store, dir }
+    Fixture { client, keys, raw, store, _dir: dir }
 }
 
 fn transfer_bench(c: &mut Criterion) {
@@ -193,7 +197,6 @@ fn transfer_bench(c: &mut Criterion) {
         })
     });
     group.finish();
-    let _ = std::fs::remove_dir_all(&f.dir);
 }
 
 criterion_group!(benches, transfer_bench);

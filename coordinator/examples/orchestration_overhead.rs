@@ -4,11 +4,12 @@
 //! session connected to that endpoint and speaking the real protocol through
 //! [`protocol::peer::Client`] with a no-op method:
 //!
-//! - a trainer asks for work, declares its attempt's liveliness token, uploads a small fake
-//!   checkpoint (4 KiB by default, unique per run) with [`transfer::upload`] and reports
-//!   `RunFinished` at once;
-//! - an evaluator asks for work, declares its token, fetches the checkpoint with
-//!   [`transfer::fetch`] and reports an all-zero 10 × 10 confusion matrix.
+//! - a trainer asks for work, uploads a small fake checkpoint (4 KiB by default, unique per run)
+//!   with [`transfer::upload`] and reports `RunFinished` at once;
+//! - an evaluator asks for work, fetches the checkpoint with [`transfer::fetch`] and reports an
+//!   all-zero 10 × 10 confusion matrix.
+//!
+//! Like real peers, each holds only its own liveliness token, which stands for all its attempts.
 //!
 //! Printed: dispatch latency over the wire (WorkRequest sent → assignment received, median and
 //! p99, for the requests that got work), the time of each other protocol step, the sweep's wall
@@ -16,8 +17,8 @@
 //! process). At the end the store is read back: every run must be done, trained and scored
 //! exactly once per target, and the store must pass its integrity check.
 //!
-//! Two ablations leave out a step real peers take, to attribute the cost: `--no-attempt-tokens`
-//! (no liveliness token per attempt) and `--no-fetch` (evaluators score without fetching).
+//! One ablation leaves out a step real peers take, to attribute the cost: `--no-fetch`
+//! (evaluators score without fetching).
 //!
 //! `cargo run --release -p coordinator --example orchestration_overhead -- [--runs N]`
 //! (see `--help` for the peer counts, checkpoint size and the scheduler's idle retry).
@@ -31,7 +32,6 @@ use anyhow::{Context, Result, ensure};
 use clap::Parser;
 use coordinator::scheduler::{self, Counts};
 use coordinator::serve::{Notice, ServeOptions, coordinator_id, serve};
-use coordinator::spec;
 use protocol::{BusConfig, Id, Keys, Role};
 use sim_peer::{
     PeerOptions, Samples, TempDir, check_store, free_endpoint, ms, open_bus, peer, summary,
@@ -56,9 +56,6 @@ struct Args {
     /// What `Work::Idle` tells a peer to wait, in ms (the scheduler's default is 1000).
     #[arg(long)]
     idle_retry_ms: Option<u64>,
-    /// Ablation: peers declare no attempt liveliness tokens (real peers do).
-    #[arg(long)]
-    no_attempt_tokens: bool,
     /// Ablation: evaluators do not fetch the checkpoint (real evaluators do).
     #[arg(long)]
     no_fetch: bool,
@@ -144,11 +141,8 @@ fn main() -> Result<()> {
             }
         });
         let start = Instant::now();
-        let peer_options = PeerOptions {
-            checkpoint_bytes: args.checkpoint_bytes,
-            tokens: !args.no_attempt_tokens,
-            fetch: !args.no_fetch,
-        };
+        let peer_options =
+            PeerOptions { checkpoint_bytes: args.checkpoint_bytes, fetch: !args.no_fetch };
         let peer_bus = BusConfig { connect: vec![endpoint], ..BusConfig::default() };
         let roles = std::iter::repeat_n(Role::Trainer, args.trainers)
             .chain(std::iter::repeat_n(Role::Evaluator, args.evaluators));
@@ -183,17 +177,15 @@ fn main() -> Result<()> {
     let runs = args.runs as f64;
     println!(
         "orchestration_overhead: {} runs × {targets} targets, {} trainers + {} evaluators, \
-         {} B checkpoints, idle retry {idle_retry_ms} ms{}{}",
+         {} B checkpoints, idle retry {idle_retry_ms} ms{}",
         args.runs,
         args.trainers,
         args.evaluators,
         args.checkpoint_bytes,
-        if args.no_attempt_tokens { ", no attempt tokens" } else { "" },
         if args.no_fetch { ", no fetch" } else { "" },
     );
     println!("  dispatch (WorkRequest → assignment)  {}", summary(&mut s.dispatch));
     println!("  WorkRequest → Idle                   {}", summary(&mut s.idle));
-    println!("  attempt token declared               {}", summary(&mut s.token));
     println!("  checkpoint upload                    {}", summary(&mut s.upload));
     println!("  checkpoint fetch                     {}", summary(&mut s.fetch));
     println!("  report → Ack                         {}", summary(&mut s.report));

@@ -32,7 +32,6 @@ use anyhow::{Context, Result, bail, ensure};
 use clap::{Parser, ValueEnum};
 use coordinator::scheduler::{self, RunStatus};
 use coordinator::serve::{Notice, ServeOptions, coordinator_id, serve};
-use coordinator::spec;
 use coordinator::store::Store;
 use protocol::bus::Mode;
 use protocol::{BusConfig, Id, Keys, Role};
@@ -192,8 +191,7 @@ fn peer_process(args: &Args) -> Result<()> {
     };
     let bus = BusConfig { mode, connect: vec![endpoint], ..BusConfig::default() };
     let keys = Keys::new(SWEEP)?;
-    let options =
-        PeerOptions { checkpoint_bytes: args.checkpoint_bytes, tokens: false, fetch: true };
+    let options = PeerOptions { checkpoint_bytes: args.checkpoint_bytes, fetch: true };
     let (stop_tx, stop) = watch::channel(false);
     // The driver closes our stdin when the coordinator has exited: peers waiting out an Idle
     // reply or retrying a request to the gone coordinator stop then.

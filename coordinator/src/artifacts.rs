@@ -803,25 +803,8 @@ mod tests {
     use super::*;
 
     /// A fresh folder under the system temp dir, removed when dropped.
-    struct TempDir(PathBuf);
-
-    impl TempDir {
-        fn new(name: &str) -> TempDir {
-            let nanos = std::time::SystemTime::now()
-                .duration_since(std::time::UNIX_EPOCH)
-                .map(|d| d.as_nanos())
-                .unwrap_or(0);
-            let path = std::env::temp_dir()
-                .join(format!("artifacts-{name}-{}-{nanos}", std::process::id()));
-            fs::create_dir_all(&path).unwrap();
-            TempDir(path)
-        }
-    }
-
-    impl Drop for TempDir {
-        fn drop(&mut self) {
-            let _ = fs::remove_dir_all(&self.0);
-        }
+    fn temp_dir(name: &str) -> tempfile::TempDir {
+        tempfile::Builder::new().prefix(&format!("artifacts-{name}-")).tempdir().unwrap()
     }
 
     /// SplitMix64 bytes: incompressible, reproducible.
@@ -876,8 +859,8 @@ mod tests {
 
     #[test]
     fn an_upload_is_staged_in_order_then_published_under_its_hash() {
-        let dir = TempDir::new("publish");
-        let mut store = ArtifactStore::open(&dir.0, small()).unwrap();
+        let dir = temp_dir("publish");
+        let mut store = ArtifactStore::open(dir.path(), small()).unwrap();
         let bytes = random_bytes(3500, 1);
         let chunker = Chunker::new(&bytes, 70, 1024).unwrap();
         let checkpoint = chunker.checkpoint();
@@ -904,7 +887,7 @@ mod tests {
         assert_eq!(last.ack.outcome, ChunkOutcome::Complete);
         assert_eq!(last.stored, Some(checkpoint));
 
-        let path = dir.0.join("artifacts").join(checkpoint.hash.hex());
+        let path = dir.path().join("artifacts").join(checkpoint.hash.hex());
         assert_eq!(store.path(&checkpoint.hash), path);
         assert_eq!(fs::read(&path).unwrap(), bytes);
         assert!(staging_files(&store).is_empty());
@@ -925,8 +908,8 @@ mod tests {
 
     #[test]
     fn a_damaged_chunk_is_answered_corrupt_and_its_resend_is_taken() {
-        let dir = TempDir::new("damaged");
-        let mut store = ArtifactStore::open(&dir.0, small()).unwrap();
+        let dir = temp_dir("damaged");
+        let mut store = ArtifactStore::open(dir.path(), small()).unwrap();
         let bytes = random_bytes(2500, 2);
         let chunks: Vec<Chunk> = Chunker::new(&bytes, 1, 1000).unwrap().chunks().collect();
         assert_eq!(outcome(&mut store, chunks[0].clone()), ChunkOutcome::Stored);
@@ -940,8 +923,8 @@ mod tests {
 
     #[test]
     fn a_whole_that_does_not_match_its_hash_is_discarded() {
-        let dir = TempDir::new("whole");
-        let mut store = ArtifactStore::open(&dir.0, small()).unwrap();
+        let dir = temp_dir("whole");
+        let mut store = ArtifactStore::open(dir.path(), small()).unwrap();
         let bytes = random_bytes(2500, 3);
         let claimed = Sha256([0x11; 32]);
         for mut chunk in Chunker::new(&bytes, 1, 1000).unwrap().chunks() {
@@ -961,8 +944,8 @@ mod tests {
 
     #[test]
     fn an_interrupted_upload_continues_or_starts_afresh_and_lost_state_means_start_over() {
-        let dir = TempDir::new("interrupted");
-        let mut store = ArtifactStore::open(&dir.0, small()).unwrap();
+        let dir = temp_dir("interrupted");
+        let mut store = ArtifactStore::open(dir.path(), small()).unwrap();
         let bytes = random_bytes(8000, 4);
         let chunker = Chunker::new(&bytes, 9, 1000).unwrap();
         let chunks: Vec<Chunk> = chunker.chunks().collect();
@@ -995,7 +978,7 @@ mod tests {
         let chunks: Vec<Chunk> = Chunker::new(&third, 3, 1000).unwrap().chunks().collect();
         assert_eq!(outcome(&mut store, chunks[0].clone()), ChunkOutcome::Stored);
         drop(store);
-        let mut store = ArtifactStore::open(&dir.0, small()).unwrap();
+        let mut store = ArtifactStore::open(dir.path(), small()).unwrap();
         assert!(staging_files(&store).is_empty());
         assert_eq!(outcome(&mut store, chunks[1].clone()), ChunkOutcome::CorruptCheckpoint);
         let outcomes: Vec<ChunkOutcome> =
@@ -1005,9 +988,9 @@ mod tests {
 
     #[test]
     fn staging_is_bounded_by_dropping_the_least_recent_upload() {
-        let dir = TempDir::new("bounded");
+        let dir = temp_dir("bounded");
         let config = StoreConfig { max_staged: 2, ..small() };
-        let mut store = ArtifactStore::open(&dir.0, config).unwrap();
+        let mut store = ArtifactStore::open(dir.path(), config).unwrap();
         let payloads: Vec<Vec<u8>> = (0..3).map(|i| random_bytes(2000, 10 + i)).collect();
         let chunkers: Vec<Chunker> =
             payloads.iter().map(|b| Chunker::new(b, 1, 1000).unwrap()).collect();
@@ -1028,9 +1011,9 @@ mod tests {
 
     #[test]
     fn invalid_and_oversized_uploads_are_errors_that_name_the_checkpoint() {
-        let dir = TempDir::new("invalid");
+        let dir = temp_dir("invalid");
         let config = StoreConfig { max_checkpoint_bytes: 4000, ..small() };
-        let mut store = ArtifactStore::open(&dir.0, config).unwrap();
+        let mut store = ArtifactStore::open(dir.path(), config).unwrap();
         let bytes = random_bytes(5000, 7);
         let mut chunk = Chunker::new(&bytes, 1, 1000).unwrap().chunk(0).unwrap();
         let err = store.on_upload(&up(chunk.clone())).unwrap_err();
@@ -1052,8 +1035,8 @@ mod tests {
 
     #[test]
     fn a_corrupt_file_is_detected_on_fetch_and_on_read_and_removed() {
-        let dir = TempDir::new("corrupt");
-        let mut store = ArtifactStore::open(&dir.0, small()).unwrap();
+        let dir = temp_dir("corrupt");
+        let mut store = ArtifactStore::open(dir.path(), small()).unwrap();
         let bytes = random_bytes(4500, 8);
         let checkpoint = store.insert(&bytes, 12).unwrap();
         let path = store.path(&checkpoint.hash);
@@ -1076,7 +1059,7 @@ mod tests {
 
         // Damaged before any fetch, seen by a store that never verified it: the whole hash.
         fs::write(&path, &damaged).unwrap();
-        let mut fresh = ArtifactStore::open(&dir.0, small()).unwrap();
+        let mut fresh = ArtifactStore::open(dir.path(), small()).unwrap();
         let err = fresh.on_fetch(&ChunkFetch { hash: checkpoint.hash, index: 3 }).unwrap_err();
         assert!(
             matches!(&err, ArtifactError::Corrupt { detail, .. } if detail.contains("hash to"))
@@ -1121,8 +1104,8 @@ mod tests {
 
     #[test]
     fn prune_deletes_only_hash_named_files_not_kept() {
-        let dir = TempDir::new("prune");
-        let mut store = ArtifactStore::open(&dir.0, small()).unwrap();
+        let dir = temp_dir("prune");
+        let mut store = ArtifactStore::open(dir.path(), small()).unwrap();
         let kept = store.insert(b"kept", 1).unwrap();
         let gone = store.insert(b"gone", 2).unwrap();
         let also_gone = store.insert(b"also gone", 3).unwrap();
@@ -1151,7 +1134,7 @@ mod tests {
 
     #[test]
     fn bad_configurations_are_refused() {
-        let dir = TempDir::new("config");
+        let dir = temp_dir("config");
         for config in [
             StoreConfig { chunk_bytes: 0, ..StoreConfig::default() },
             StoreConfig {
@@ -1160,7 +1143,7 @@ mod tests {
             },
             StoreConfig { max_staged: 0, ..StoreConfig::default() },
         ] {
-            let err = ArtifactStore::open(&dir.0, config).err().expect("must be refused");
+            let err = ArtifactStore::open(dir.path(), config).err().expect("must be refused");
             assert!(matches!(err, ArtifactError::Config { .. }), "{err}");
         }
     }
@@ -1284,8 +1267,8 @@ mod tests {
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn five_mib_round_trip_through_the_store_and_the_scheduler_is_told() {
-        let dir = TempDir::new("bus-roundtrip");
-        let mut s = served(&dir.0, 0).await;
+        let dir = temp_dir("bus-roundtrip");
+        let mut s = served(dir.path(), 0).await;
         let bytes = random_bytes(5 << 20, 20);
         let checkpoint = upload(&s.client, &s.keys, ATTEMPT, 500, &bytes, &opts()).await.unwrap();
         assert_eq!(checkpoint.hash, transfer::digest(&bytes));
@@ -1299,8 +1282,8 @@ mod tests {
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn chunks_damaged_in_flight_are_rejected_and_sent_again() {
-        let dir = TempDir::new("bus-damaged");
-        let s = served(&dir.0, 0).await;
+        let dir = temp_dir("bus-damaged");
+        let s = served(dir.path(), 0).await;
         let front = Keys::new("artifacts-front").unwrap();
         // The first pass of upload chunk 2 and of fetched chunk 1 get one byte flipped.
         let (endpoint, seen) = relay(&s.endpoint, front.clone(), s.keys.clone(), |m, n| match m {
@@ -1328,8 +1311,8 @@ mod tests {
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn a_corrupt_store_file_fails_the_fetch_by_name() {
-        let dir = TempDir::new("bus-corrupt");
-        let s = served(&dir.0, 0).await;
+        let dir = temp_dir("bus-corrupt");
+        let s = served(dir.path(), 0).await;
         let bytes = random_bytes(3 << 20, 22);
         let checkpoint = upload(&s.client, &s.keys, ATTEMPT, 1, &bytes, &opts()).await.unwrap();
         let path = s.store.lock().unwrap().path(&checkpoint.hash);
@@ -1354,8 +1337,8 @@ mod tests {
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn an_upload_interrupted_midway_is_restarted_by_the_next_attempt_and_completes() {
-        let dir = TempDir::new("bus-interrupted");
-        let mut s = served(&dir.0, 0).await;
+        let dir = temp_dir("bus-interrupted");
+        let mut s = served(dir.path(), 0).await;
         let bytes = random_bytes(4 << 20, 23);
         let chunker = Chunker::new(&bytes, 40, transfer::DEFAULT_CHUNK_BYTES).unwrap();
         for chunk in chunker.chunks().take(2) {
@@ -1378,8 +1361,8 @@ mod tests {
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn unknown_hashes_stale_attempts_and_misdirected_messages_are_refused() {
-        let dir = TempDir::new("bus-refusals");
-        let s = served(&dir.0, 1).await;
+        let dir = temp_dir("bus-refusals");
+        let s = served(dir.path(), 1).await;
         let unknown = CheckpointRef { hash: Sha256([0xab; 32]), step: 3, size: 100 };
         let err = fetch(&s.client, &s.keys, &unknown, &opts()).await.unwrap_err();
         match &err {

@@ -1,10 +1,9 @@
-//! The coordinator of the DGLSS-NL sweep tool: sweep files and their expansion into runs
-//! ([`spec`]). The scheduler, the store and the reports build on it; the `sweep` binary's
-//! command line lives beside this library in `src/cli`.
+//! The coordinator of the DGLSS-NL sweep tool: the scheduler of a sweep's runs (expanded by the
+//! `spec` crate), the store, the checkpoint artifacts, the driver that serves peers over the bus,
+//! and the reports. The `sweep` binary's command line lives beside this library in `src/cli`.
 
 pub mod artifacts;
 pub mod report;
 pub mod scheduler;
 pub mod serve;
-pub mod spec;
 pub mod store;

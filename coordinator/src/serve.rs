@@ -19,8 +19,8 @@ use tokio::sync::{mpsc, watch};
 
 use crate::artifacts::{self, ArtifactStore, StoreConfig, StoredCheckpoint};
 use crate::scheduler::{self, Action, Counts, Event, Level, Record, Scheduler};
-use crate::spec::Run;
 use crate::store::{CurvePoint, Store};
+use spec::Run;
 
 /// Training-curve points buffered before one write (besides the write at every tick).
 const CURVE_BATCH: usize = 256;
@@ -111,6 +111,7 @@ impl Core {
 
     /// Feeds one event, persists, and returns the reply (if the event asked for one).
     fn step(&mut self, event: Event) -> Result<Option<Message>, ServeError> {
+        let _span = event_span(&event).entered();
         let now = self.now_ms();
         let actions = self.scheduler.step(now, event);
         self.carry_out(now, actions)
@@ -120,6 +121,7 @@ impl Core {
     /// one (it raced the attempt's final report) is routine, so its warning becomes debug.
     /// Returns whether the scheduler accepted the message (acknowledged it).
     fn step_quietly(&mut self, event: Event) -> Result<bool, ServeError> {
+        let _span = event_span(&event).entered();
         let now = self.now_ms();
         let mut actions = self.scheduler.step(now, event);
         for a in &mut actions {
@@ -212,6 +214,33 @@ impl Core {
         }
         Ok(reply)
     }
+}
+
+/// The span of one scheduler step, naming what its event is about (the work id of its attempt,
+/// the run of an evaluation result, the peer of a hello or work request), so every line the
+/// step logs can be found by run, attempt or peer in `sweep.log`.
+fn event_span(event: &Event) -> tracing::Span {
+    let (kind, attempt, run, peer) = match event {
+        Event::Hello(h) => ("hello", None, None, Some(h.peer)),
+        Event::WorkRequest(w) => ("work request", None, None, Some(w.peer)),
+        Event::Progress(p) => ("progress", Some(p.attempt), None, None),
+        Event::CheckpointStored { attempt, .. } => {
+            ("checkpoint stored", Some(*attempt), None, None)
+        }
+        Event::RunFinished(f) => ("run finished", Some(f.attempt), None, None),
+        Event::RunFailed(f) => ("run failed", Some(f.attempt), None, None),
+        Event::EvalResult(r) => ("eval result", Some(r.attempt), Some(r.run), None),
+        Event::PeerGone(p) => ("peer gone", None, None, Some(*p)),
+        Event::Tick => ("tick", None, None, None),
+    };
+    tracing::info_span!(
+        "event",
+        kind,
+        work = attempt.map(|a| display(a.work)),
+        attempt = attempt.map(|a| a.number),
+        run = run.map(display),
+        peer = peer.map(display),
+    )
 }
 
 /// The recorded checkpoints of runs not yet trained, per run: the ones a later `Trained`
@@ -309,7 +338,6 @@ pub async fn serve(
     let mut report_t = bus.serve(&keys.report_for(Role::Trainer)).await?;
     let mut report_e = bus.serve(&keys.report_for(Role::Evaluator)).await?;
     let mut progress = bus.subscribe(&keys.progress_any()).await?;
-    let mut attempts = bus.watch(&keys.attempt_alive_any()).await?;
     let mut peers = bus.watch(&keys.peer_alive_any()).await?;
     let _ = notices.send(Notice::Serving { runs: total, counts: core.scheduler.counts() });
     let _ = ready.send(true);
@@ -343,17 +371,6 @@ pub async fn serve(
                 {
                     let _ = notices.send(Notice::Progress(p.clone()));
                     core.progress(p)?;
-                }
-                Ok(())
-            }
-            Some(l) = attempts.next() => {
-                match l {
-                    Liveness::Alive(k) => if let Some(a) = keys.parse_attempt(&k) {
-                        core.step(Event::AttemptAlive(a))?;
-                    },
-                    Liveness::Gone(k) => if let Some(a) = keys.parse_attempt(&k) {
-                        core.step(Event::AttemptGone(a))?;
-                    },
                 }
                 Ok(())
             }
@@ -393,7 +410,7 @@ pub async fn serve(
     // The last progress of the sweep, buffered since the last tick.
     let result = result.and_then(|()| core.flush_curves());
     let counts = core.scheduler.counts();
-    drop((hello, work_t, work_e, report_t, report_e, progress, attempts, peers));
+    drop((hello, work_t, work_e, report_t, report_e, progress, peers));
     if let Ok(bus) = Arc::try_unwrap(bus) {
         let _ = bus.close().await;
     }

@@ -14,10 +14,10 @@ use std::time::Duration;
 use burn::tensor::Device;
 use criterion::{Criterion, SamplingMode, Throughput, criterion_group, criterion_main};
 use evaluator::{Confusion, InferConfig, ScoringRule, infer};
-use trainer::data::Scan;
-use trainer::data::reader::DatasetReader;
-use trainer::data::synth::{Domain, SynthSplit};
-use trainer::data::voxel::VoxelConfig;
+use lidar::Scan;
+use lidar::reader::DatasetReader;
+use lidar::synth::{Domain, SynthSplit};
+use lidar::voxel::VoxelConfig;
 use trainer::model::{Depth, MinkUNetConfig};
 
 fn scans(n: u32) -> Vec<Scan> {
@@ -29,9 +29,8 @@ fn bench(c: &mut Criterion) {
     let scans = scans(2);
     let points: u64 = scans.iter().map(|s| s.len() as u64).sum();
     let device = Device::flex();
-    let cfg =
-        InferConfig::new(trainer::data::Dataset::SemanticKitti, VoxelConfig::PAPER_VOXEL_SIZE, 2)
-            .expect("valid");
+    let cfg = InferConfig::new(lidar::Dataset::SemanticKitti, VoxelConfig::PAPER_VOXEL_SIZE, 2)
+        .expect("valid");
     let stop = AtomicBool::new(false);
 
     let mut g = c.benchmark_group("infer");

@@ -17,10 +17,10 @@ use burn::module::{Module, Param};
 use burn::tensor::{Device, Tensor};
 use evaluator::figure::{self, FigureConfig};
 use evaluator::{InferConfig, ScoringRule, export, infer};
-use trainer::data::reader::DatasetReader;
-use trainer::data::synth::{Domain, SynthSplit};
-use trainer::data::voxel::VoxelConfig;
-use trainer::data::voxel::voxelize;
+use lidar::reader::DatasetReader;
+use lidar::synth::{Domain, SynthSplit};
+use lidar::voxel::VoxelConfig;
+use lidar::voxel::voxelize;
 use trainer::model::{Depth, MinkUNet, MinkUNetConfig, NetMaps};
 
 fn main() {

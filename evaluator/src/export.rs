@@ -11,7 +11,7 @@
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-use trainer::data::CLASS_NAMES;
+use lidar::CLASS_NAMES;
 
 use crate::infer::{Inference, ScanPrediction};
 use crate::score::{CLASSES, Confusion, DomainScore, ScoringRule};
@@ -205,8 +205,8 @@ fn score_json(score: &DomainScore) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use lidar::{Dataset, Scan, ScanId};
     use std::time::Duration;
-    use trainer::data::{Dataset, Scan, ScanId};
 
     fn scan(seq: &str, frame: u32, labels: Vec<u8>) -> Scan {
         let n = labels.len();

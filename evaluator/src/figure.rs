@@ -2,22 +2,21 @@
 //! and the errors side by side, then a per-class histogram of ground-truth against predicted
 //! point counts, with the class names and colours as its legend.
 //!
-//! The panels use trainer's bird's-eye conventions and palette (`trainer::data::synth::bev`):
-//! forward (+x) up, left (+y) left, ground classes one pixel, objects two. The error panel shows
-//! correct points grey, ignored points dark, and wrong points as red 3×3 dots drawn last so that
-//! none hides. The histogram counts the scored points only (ground truth not ignore), so the two
-//! bars of a class compare like with like.
+//! The panels are `plot`'s bird's-eye maps ([`plot::bev::Panel`]) with its conventions and
+//! palette: forward (+x) up, left (+y) left, ground classes one pixel, objects two, exact colours;
+//! range rings and all text antialiased through `plot`'s SVG layer in its embedded font. The error
+//! panel shows correct points grey, ignored points dark, and wrong points as red 3×3 dots drawn
+//! last so that none hides. The histogram counts the scored points only (ground truth not
+//! ignore), so the two bars of a class compare like with like.
 //!
 //! This module draws; it does not run the model (see [`crate::infer`]).
 
 use std::path::Path;
 
-use trainer::data::synth::bev::{CLASS_COLOURS, Image, text};
-use trainer::data::{CLASS_NAMES, DataError, NUM_CLASSES, Scan};
+use lidar::{CLASS_NAMES, NUM_CLASSES, Scan};
+use plot::bev::{BACKGROUND, CLASS_COLOURS, DRAW_ORDER, Panel, TEXT, object_size};
+use plot::{Image, Layer, PlotError};
 
-const BACKGROUND: [u8; 3] = [16, 16, 20];
-const RING: [u8; 3] = [48, 48, 56];
-const TEXT: [u8; 3] = [230, 230, 230];
 /// Colour of a wrongly predicted point in the error panel.
 pub const WRONG: [u8; 3] = [255, 0, 0];
 /// Colour of a correctly predicted point in the error panel.
@@ -38,15 +37,15 @@ const BAR_HEIGHT: u32 = 10;
 const BAR_X: u32 = MARGIN + 24 + 17 * 12;
 /// Room right of the longest bar for its counts.
 const COUNT_WIDTH: u32 = 26 * 12;
-/// Drawing order: ground first, small objects last so they stay visible (as in `bev`).
-const DRAW_ORDER: [u8; NUM_CLASSES + 1] = [0, 7, 8, 9, 10, 1, 4, 5, 3, 2, 6];
+/// The widest panel side drawn (three panels side by side stay under 8192 pixels across).
+const MAX_PIXELS: u32 = 2000;
 
 /// What to draw.
 #[derive(Clone, Debug)]
 pub struct FigureConfig {
     /// Metres from the sensor to a panel's edge.
     pub half_extent: f32,
-    /// Side of each square panel in pixels (at least 64).
+    /// Side of each square panel in pixels (64 to 2000).
     pub pixels: u32,
     /// Title line.
     pub title: String,
@@ -73,9 +72,9 @@ pub enum FigureError {
         /// Where.
         index: usize,
     },
-    /// PNG encoding failed.
-    #[error("encoding the figure: {0}")]
-    Encode(#[source] DataError),
+    /// Drawing the text or rings, or encoding the PNG, failed.
+    #[error("drawing the figure: {0}")]
+    Draw(#[source] PlotError),
     /// The file could not be written.
     #[error("write {path}: {source}")]
     Io {
@@ -115,7 +114,7 @@ struct Layout {
 
 impl Layout {
     fn new(pixels: u32) -> Layout {
-        let panel = pixels.max(64);
+        let panel = pixels.clamp(64, MAX_PIXELS);
         let width = (3 * panel + 2 * GAP + 2 * MARGIN).max(BAR_X + 200 + COUNT_WIDTH + MARGIN);
         let panels_y = TITLE_HEIGHT + LABEL_HEIGHT;
         let hist_y = panels_y + panel + GAP + LABEL_HEIGHT;
@@ -162,74 +161,86 @@ pub fn render(scan: &Scan, predictions: &[u8], cfg: &FigureConfig) -> Result<Ima
         return Err(e);
     }
     let lay = Layout::new(cfg.pixels);
-    let mut img = Canvas::new(lay.width, lay.height);
+    let mut img = Image::new(lay.width, lay.height, BACKGROUND);
+    let mut text = Layer::new(lay.width, lay.height);
+    let mut label = |x: u32, y: u32, s: &str| text.text(f64::from(x), f64::from(y), s, TEXT);
     let r = cfg.half_extent.max(1.0);
     let scored = scan.labels.iter().filter(|&&t| t != 0).count();
     let wrong = scan.labels.iter().zip(predictions).filter(|&(&t, &p)| t != 0 && t != p).count();
 
-    img.text(MARGIN, 8, &cfg.title);
+    label(MARGIN, 8, &cfg.title);
     let share = 100.0 * wrong as f64 / scored.max(1) as f64;
     let labels = [
         "ground truth".to_string(),
         "prediction".to_string(),
         format!("wrong (red): {wrong}/{scored} {share:.0}%"),
     ];
-    for (k, label) in labels.iter().enumerate() {
-        img.text(lay.panel_x(k as u32), TITLE_HEIGHT + 4, label);
+    for (k, name) in labels.iter().enumerate() {
+        label(lay.panel_x(k as u32), TITLE_HEIGHT + 4, name);
     }
 
-    let panel = Panel { x0: lay.panel_x(0), y0: lay.panels_y, size: lay.panel, r };
-    img.panel_frame(&panel);
-    for class in DRAW_ORDER {
-        let size = object_size(class);
-        for (p, _) in scan.points.iter().zip(&scan.labels).filter(|&(_, &l)| l == class) {
-            img.dot(&panel, *p, size, CLASS_COLOURS[usize::from(class)]);
+    let panels =
+        [0, 1, 2].map(|k| Panel { x0: lay.panel_x(k), y0: lay.panels_y, size: lay.panel, r });
+    let mut rings = Layer::new(lay.width, lay.height);
+    for p in &panels {
+        p.rings(&mut rings);
+    }
+    img.draw(&rings).map_err(FigureError::Draw)?;
+    for (panel, labels) in [(&panels[0], &scan.labels[..]), (&panels[1], predictions)] {
+        for class in DRAW_ORDER {
+            let (size, colour) = (object_size(class), CLASS_COLOURS[usize::from(class)]);
+            for (p, _) in scan.points.iter().zip(labels).filter(|&(_, &l)| l == class) {
+                panel.dot(&mut img, *p, size, colour);
+            }
         }
     }
-    let panel = Panel { x0: lay.panel_x(1), ..panel };
-    img.panel_frame(&panel);
-    for class in DRAW_ORDER {
-        let size = object_size(class);
-        for (p, _) in scan.points.iter().zip(predictions).filter(|&(_, &l)| l == class) {
-            img.dot(&panel, *p, size, CLASS_COLOURS[usize::from(class)]);
-        }
-    }
-    let panel = Panel { x0: lay.panel_x(2), ..panel };
-    img.panel_frame(&panel);
+    let panel = &panels[2];
     let pairs = || scan.points.iter().zip(scan.labels.iter().zip(predictions));
     for (p, _) in pairs().filter(|&(_, (&t, _))| t == 0) {
-        img.dot(&panel, *p, 1, UNSCORED);
+        panel.dot(&mut img, *p, 1, UNSCORED);
     }
     for (p, _) in pairs().filter(|&(_, (&t, &q))| t != 0 && t == q) {
-        img.dot(&panel, *p, 1, CORRECT);
+        panel.dot(&mut img, *p, 1, CORRECT);
     }
     for (p, _) in pairs().filter(|&(_, (&t, &q))| t != 0 && t != q) {
-        img.centred_dot(&panel, *p, WRONG);
+        panel.centred_dot(&mut img, *p, WRONG);
     }
-    for k in 0..3 {
-        img.sensor(&Panel { x0: lay.panel_x(k), ..panel });
+    for p in &panels {
+        p.sensor(&mut img, TEXT);
     }
 
     // Histogram: per class a swatch and name, the truth bar above the predicted bar.
     let counts = class_counts(&scan.labels, predictions);
     let max = counts.iter().flat_map(|&(t, p)| [t, p]).max().unwrap_or(0);
-    img.text(MARGIN, lay.hist_y - LABEL_HEIGHT + 4, "points per class: ");
+    let rect = |img: &mut Image, x: u32, y: u32, w: u32, h: u32, c: [u8; 3]| {
+        img.rect(i64::from(x), i64::from(y), i64::from(w), i64::from(h), c);
+    };
+    let key_y = lay.hist_y - LABEL_HEIGHT + 4;
+    label(MARGIN, key_y, "points per class: ");
     let key_x = MARGIN + 18 * 12;
-    img.rect(key_x, lay.hist_y - LABEL_HEIGHT + 4, 24, BAR_HEIGHT, TRUTH_BAR);
-    img.text(key_x + 30, lay.hist_y - LABEL_HEIGHT + 4, "ground truth");
+    rect(&mut img, key_x, key_y, 24, BAR_HEIGHT, TRUTH_BAR);
+    label(key_x + 30, key_y, "ground truth");
     let key_x = key_x + 30 + 13 * 12;
-    img.rect(key_x, lay.hist_y - LABEL_HEIGHT + 4, 24, BAR_HEIGHT, CLASS_COLOURS[1]);
-    img.text(key_x + 30, lay.hist_y - LABEL_HEIGHT + 4, "prediction (class colour)");
+    rect(&mut img, key_x, key_y, 24, BAR_HEIGHT, CLASS_COLOURS[1]);
+    label(key_x + 30, key_y, "prediction (class colour)");
     for (i, &(t, p)) in counts.iter().enumerate() {
         let c = i + 1;
         let y = lay.row_y(c);
-        img.rect(MARGIN, y + 4, 16, 16, CLASS_COLOURS[c]);
-        img.text(MARGIN + 24, y + 5, CLASS_NAMES[i]);
-        img.rect(BAR_X, y + 2, lay.bar_len(t, max), BAR_HEIGHT, TRUTH_BAR);
-        img.rect(BAR_X, y + 4 + BAR_HEIGHT, lay.bar_len(p, max), BAR_HEIGHT, CLASS_COLOURS[c]);
-        img.text(BAR_X + lay.bar_max + 8, y + 5, &format!("{t} / {p}"));
+        rect(&mut img, MARGIN, y + 4, 16, 16, CLASS_COLOURS[c]);
+        label(MARGIN + 24, y + 5, CLASS_NAMES[i]);
+        rect(&mut img, BAR_X, y + 2, lay.bar_len(t, max), BAR_HEIGHT, TRUTH_BAR);
+        rect(
+            &mut img,
+            BAR_X,
+            y + 4 + BAR_HEIGHT,
+            lay.bar_len(p, max),
+            BAR_HEIGHT,
+            CLASS_COLOURS[c],
+        );
+        label(BAR_X + lay.bar_max + 8, y + 5, &format!("{t} / {p}"));
     }
-    Ok(img.0)
+    img.draw(&text).map_err(FigureError::Draw)?;
+    Ok(img)
 }
 
 /// Renders the figure and writes it as PNG to `path`.
@@ -239,126 +250,14 @@ pub fn write(
     predictions: &[u8],
     cfg: &FigureConfig,
 ) -> Result<(), FigureError> {
-    let png = render(scan, predictions, cfg)?.to_png().map_err(FigureError::Encode)?;
+    let png = render(scan, predictions, cfg)?.to_png().map_err(FigureError::Draw)?;
     std::fs::write(path, png).map_err(|source| FigureError::Io { path: path.to_path_buf(), source })
-}
-
-fn object_size(class: u8) -> i64 {
-    if (1..=6).contains(&class) { 2 } else { 1 }
-}
-
-/// One square map panel: its top-left corner, side and half-extent in metres.
-#[derive(Clone, Copy, Debug)]
-struct Panel {
-    x0: u32,
-    y0: u32,
-    size: u32,
-    r: f32,
-}
-
-impl Panel {
-    /// Pixel of a point: column from −y, row from −x.
-    fn pixel_of(&self, x: f32, y: f32) -> (i64, i64) {
-        let s = self.size as f32 / (2.0 * self.r);
-        let col = ((self.r - y) * s).floor() as i64;
-        let row = ((self.r - x) * s).floor() as i64;
-        (i64::from(self.x0) + col, i64::from(self.y0) + row)
-    }
-
-    fn inside(&self, c: i64, row: i64) -> bool {
-        let (x0, y0, n) = (i64::from(self.x0), i64::from(self.y0), i64::from(self.size));
-        (x0..x0 + n).contains(&c) && (y0..y0 + n).contains(&row)
-    }
-}
-
-/// An [`Image`] with the few drawing operations the figure needs.
-struct Canvas(Image);
-
-impl Canvas {
-    fn new(width: u32, height: u32) -> Canvas {
-        let rgb = BACKGROUND.repeat(width as usize * height as usize);
-        Canvas(Image { width, height, rgb })
-    }
-
-    fn put(&mut self, x: i64, y: i64, c: [u8; 3]) {
-        let img = &mut self.0;
-        if x >= 0 && y >= 0 && x < i64::from(img.width) && y < i64::from(img.height) {
-            let i = (y as usize * img.width as usize + x as usize) * 3;
-            img.rgb[i..i + 3].copy_from_slice(&c);
-        }
-    }
-
-    fn rect(&mut self, x: u32, y: u32, w: u32, h: u32, c: [u8; 3]) {
-        for yy in y..y + h {
-            for xx in x..x + w {
-                self.put(i64::from(xx), i64::from(yy), c);
-            }
-        }
-    }
-
-    fn text(&mut self, x: u32, y: u32, s: &str) {
-        text(&mut self.0, i64::from(x), i64::from(y), s, TEXT);
-    }
-
-    /// Range rings every 10 m, clipped to the panel.
-    fn panel_frame(&mut self, panel: &Panel) {
-        let px_per_m = panel.size as f32 / (2.0 * panel.r);
-        let mut ring = 10.0;
-        while ring < panel.r * 1.5 {
-            let steps = (ring * px_per_m * 8.0) as usize + 16;
-            for k in 0..steps {
-                let a = k as f32 / steps as f32 * std::f32::consts::TAU;
-                let (c, row) = panel.pixel_of(ring * a.cos(), ring * a.sin());
-                if panel.inside(c, row) {
-                    self.put(c, row, RING);
-                }
-            }
-            ring += 10.0;
-        }
-    }
-
-    /// A `size`×`size` dot with its top-left at the point's pixel, clipped to the panel.
-    fn dot(&mut self, panel: &Panel, p: [f32; 3], size: i64, c: [u8; 3]) {
-        let (col, row) = panel.pixel_of(p[0], p[1]);
-        for dy in 0..size {
-            for dx in 0..size {
-                if panel.inside(col + dx, row + dy) {
-                    self.put(col + dx, row + dy, c);
-                }
-            }
-        }
-    }
-
-    /// A 3×3 dot centred on the point's pixel, clipped to the panel.
-    fn centred_dot(&mut self, panel: &Panel, p: [f32; 3], c: [u8; 3]) {
-        let (col, row) = panel.pixel_of(p[0], p[1]);
-        for dy in -1..=1 {
-            for dx in -1..=1 {
-                if panel.inside(col + dx, row + dy) {
-                    self.put(col + dx, row + dy, c);
-                }
-            }
-        }
-    }
-
-    /// The sensor: a white cross at the panel's centre.
-    fn sensor(&mut self, panel: &Panel) {
-        let (c, row) = panel.pixel_of(0.0, 0.0);
-        for d in -4..=4 {
-            if panel.inside(c + d, row) {
-                self.put(c + d, row, TEXT);
-            }
-            if panel.inside(c, row + d) {
-                self.put(c, row + d, TEXT);
-            }
-        }
-    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use trainer::data::{Dataset, ScanId};
+    use lidar::{Dataset, ScanId};
 
     /// A car 10 m ahead predicted as truck (wrong), a pedestrian 5 m left predicted right, road
     /// points behind the sensor, and an ignored point.
@@ -387,12 +286,7 @@ mod tests {
 
     /// Decodes the PNG bytes back into an image.
     fn decode(png: &[u8]) -> Image {
-        let mut reader = png::Decoder::new(std::io::Cursor::new(png)).read_info().expect("png");
-        let mut buf = vec![0; reader.output_buffer_size().expect("size")];
-        let info = reader.next_frame(&mut buf).expect("frame");
-        assert_eq!(info.color_type, png::ColorType::Rgb);
-        buf.truncate(info.buffer_size());
-        Image { width: info.width, height: info.height, rgb: buf }
+        Image::from_png(png).expect("png")
     }
 
     fn written() -> Image {
@@ -463,15 +357,24 @@ mod tests {
         for (c, colour) in CLASS_COLOURS.iter().enumerate().skip(1) {
             assert_eq!(img.pixel(MARGIN + 8, lay.row_y(c) + 12), *colour);
         }
-        // The legend names are drawn: text pixels in the name column of every row.
+        // The legend names are drawn as antialiased text: bright pixels in the name column of
+        // every row, about as many as the name has letters, and none past the name.
+        let bright = |x0: u32, x1: u32, y0: u32, y1: u32| {
+            (y0..y1)
+                .flat_map(|y| (x0..x1).map(move |x| (x, y)))
+                .filter(|&(x, y)| img.pixel(x, y).iter().all(|&v| v > 150))
+                .count()
+        };
         for c in 1..=10 {
             let y0 = lay.row_y(c);
-            let lit = (y0..y0 + ROW)
-                .flat_map(|y| (MARGIN + 24..BAR_X).map(move |x| (x, y)))
-                .filter(|&(x, y)| img.pixel(x, y) == TEXT)
-                .count();
-            assert!(lit > 20, "class {c}: name not drawn");
+            let name = CLASS_NAMES[c - 1].len() as u32;
+            let lit = bright(MARGIN + 24, MARGIN + 24 + name * 12, y0, y0 + ROW);
+            assert!(lit as u32 > 8 * name, "class {c}: name not drawn ({lit})");
+            assert_eq!(bright(MARGIN + 24 + name * 12 + 4, BAR_X, y0, y0 + ROW), 0, "class {c}");
         }
+        // The title "test: fig. 3" (12 characters) in the band above the panels.
+        assert!(bright(MARGIN, MARGIN + 12 * 12, 4, TITLE_HEIGHT) > 80, "title");
+        assert_eq!(bright(MARGIN + 12 * 12 + 4, lay.width, 0, TITLE_HEIGHT), 0, "past the title");
     }
 
     #[test]

@@ -18,10 +18,10 @@ use std::time::{Duration, Instant};
 
 use burn::module::Module;
 use burn::tensor::{Device, Tensor};
-use trainer::data::augment::View;
-use trainer::data::batch::{MapConfig, VoxelBatch};
-use trainer::data::voxel::{Volume, VoxelConfig};
-use trainer::data::{DataError, Dataset, NUM_CLASSES, Scan};
+use lidar::augment::View;
+use lidar::batch::{MapConfig, VoxelBatch};
+use lidar::voxel::{Volume, VoxelConfig};
+use lidar::{DataError, Dataset, NUM_CLASSES, Scan};
 use trainer::model::{MinkUNet, NetMaps};
 use trainer::sparse::SparseError;
 
@@ -409,12 +409,13 @@ fn argmax_rows(values: &[f32], cols: usize) -> Result<Vec<u8>, (usize, usize, f3
 mod tests {
     use super::*;
     use crate::score::ScoringRule;
+    use lidar::ScanEntry;
+    use lidar::ScanId;
+    use lidar::kernel_map::Coord;
+    use lidar::reader::{DatasetReader, Split};
+    use lidar::synth::{Domain, SynthSplit};
     use std::collections::HashMap;
     use std::path::{Path, PathBuf};
-    use trainer::data::ScanId;
-    use trainer::data::kernel_map::Coord;
-    use trainer::data::reader::{DatasetReader, ScanEntry, Split};
-    use trainer::data::synth::{Domain, SynthSplit};
     use trainer::model::{Depth, MinkUNetConfig};
 
     fn net(device: &Device, seed: u64) -> MinkUNet {

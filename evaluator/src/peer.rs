@@ -9,13 +9,13 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
+use lidar::source::{Purpose, Source, dataset_of};
 use protocol::peer::{Client, PeerError, failed};
 use protocol::transfer::{self, TransferOptions};
 use protocol::{EvalResult, EvalTask, FailureKind, Message, Progress, Sha256, Work};
 use tokio::sync::mpsc;
 use trainer::device::ComputeDevice;
 use trainer::train::Checkpoint;
-use trainer::train::source::{Purpose, Source, dataset_of};
 
 use crate::infer::{InferConfig, InferError, infer};
 
@@ -45,7 +45,10 @@ enum FromInference {
     Done(Result<(protocol::ConfusionMatrix, u64), (FailureKind, String)>),
 }
 
-/// Serves evaluation work until the sweep is finished or the peer is told to stop.
+/// Serves evaluation work until the sweep is finished or the peer is told to stop. Everything it
+/// logs is inside a `peer` span (peer id, role), and each task's inside an `attempt` span (run id,
+/// attempt number, target), the inference thread's too.
+#[tracing::instrument(name = "peer", skip_all, fields(peer = %client.peer(), role = "evaluator"))]
 pub async fn serve(client: &mut Client, opts: &EvaluatorOptions) -> Result<(), PeerError> {
     let mut cache: Option<(Sha256, Arc<Checkpoint>)> = None;
     while let Some(work) = client.next_task().await? {
@@ -56,6 +59,11 @@ pub async fn serve(client: &mut Client, opts: &EvaluatorOptions) -> Result<(), P
     Ok(())
 }
 
+#[tracing::instrument(
+    name = "attempt",
+    skip_all,
+    fields(run = %task.run, attempt = task.attempt.number, target = task.target.name())
+)]
 async fn evaluate(
     client: &Client,
     task: EvalTask,
@@ -66,7 +74,7 @@ async fn evaluate(
     // No token per attempt: the peer's own liveliness token stands for every attempt it holds
     // (a dead peer's attempts are fenced with it), and a new token key per attempt made Zenoh's
     // key matching, and so every message, slower with each attempt a coordinator had seen.
-    tracing::info!(run = %task.run, target = task.target.name(), "evaluating");
+    tracing::info!("evaluating");
     let checkpoint = match cache {
         Some((hash, c)) if *hash == task.checkpoint.hash => Arc::clone(c),
         _ => {
@@ -93,8 +101,10 @@ async fn evaluate(
         let (cancel, data_root, device) =
             (Arc::clone(&cancel), opts.data_root.clone(), opts.device);
         let task = task.clone();
+        let span = tracing::Span::current();
         std::thread::Builder::new().name(format!("eval-{}", attempt.work.short())).spawn(
             move || {
+                let _span = span.enter();
                 let result = run_inference(&task, &checkpoint, device, data_root, &cancel, &tx);
                 let _ = tx.send(FromInference::Done(result));
             },

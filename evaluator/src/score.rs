@@ -59,6 +59,15 @@ pub enum ScoringRule {
 }
 
 impl ScoringRule {
+    /// The rule of a domain following `dataset`'s label set: SemanticPOSS's rules for
+    /// SemanticPOSS (and its synthetic twin), all classes elsewhere.
+    pub fn of(dataset: lidar::Dataset) -> ScoringRule {
+        match dataset {
+            lidar::Dataset::SemanticPoss => ScoringRule::Poss,
+            lidar::Dataset::SemanticKitti | lidar::Dataset::NuScenes => ScoringRule::AllClasses,
+        }
+    }
+
     /// The common labels scored under this rule.
     pub fn scored(self) -> &'static [u8] {
         match self {

@@ -107,7 +107,7 @@ fn main() {
     let seeds = repo.join("fuzz/seeds");
 
     let smoke = std::fs::read_to_string(repo.join("sweeps/smoke.yaml")).expect("smoke.yaml");
-    let sweep = coordinator::spec::parse(&smoke).expect("smoke.yaml is valid");
+    let sweep = spec::parse(&smoke).expect("smoke.yaml is valid");
     let spec = sweep.runs().next().expect("smoke.yaml has runs").spec;
     for message in every_message(spec) {
         let name = format!("{}-{:02}", message.kind(), encode(&message).len() % 100);

@@ -11,8 +11,8 @@
 use std::path::Path;
 
 use libfuzzer_sys::fuzz_target;
-use trainer::data::nuscenes::{self, Tables};
-use trainer::data::{Dataset, NUM_CLASSES, ScanId, kitti};
+use lidar::nuscenes::{self, Tables};
+use lidar::{Dataset, NUM_CLASSES, ScanId, kitti};
 
 /// The split names the devkit's `splits.py` assigns, and one it does not.
 const SPLIT_NAMES: [&str; 4] = ["train", "val", "mini_val", "absent"];

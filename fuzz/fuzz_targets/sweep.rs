@@ -5,8 +5,8 @@
 
 #![no_main]
 
-use coordinator::spec::{self, Diagnostic, run_id};
 use libfuzzer_sys::fuzz_target;
+use spec::{Diagnostic, run_id};
 
 /// Runs resolved per input: enough to reach overrides and every axis, few enough to stay fast.
 const RUNS_CHECKED: u64 = 64;

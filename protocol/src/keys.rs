@@ -9,8 +9,7 @@
 //! | `…/ckpt/upload` | query, one per chunk | coordinator |
 //! | `…/ckpt/fetch/<sha256>` | query, one per chunk | coordinator |
 //! | `…/progress/<work>/<attempt>` | put | peers |
-//! | `…/alive/peer/<peer>` | liveliness token | peers |
-//! | `…/alive/attempt/<work>/<attempt>` | liveliness token | peers |
+//! | `…/alive/peer/<peer>` | liveliness token (stands for all the peer's attempts) | peers |
 //!
 //! `<role>` is `trainer` or `evaluator`: work and reports travel on keys of the sender's role, so
 //! Zenoh access control can bind each role's identities to its own keys ([`Keys::grants`] lists
@@ -125,21 +124,9 @@ impl Keys {
         format!("{}/alive/peer/*", self.root)
     }
 
-    /// The liveliness token of one attempt: while it exists, the attempt's lease holds.
-    pub fn attempt_alive(&self, attempt: &Attempt) -> String {
-        format!("{}/alive/attempt/{}/{}", self.root, attempt.work, attempt.number)
-    }
-
-    /// Every attempt's liveliness token.
-    pub fn attempt_alive_any(&self) -> String {
-        format!("{}/alive/attempt/*/*", self.root)
-    }
-
-    /// The attempt named by an attempt liveliness key or a progress key of this namespace.
+    /// The attempt named by a progress key of this namespace.
     pub fn parse_attempt(&self, key: &str) -> Option<Attempt> {
-        let rest = key.strip_prefix(&self.root)?.strip_prefix('/')?;
-        let rest =
-            rest.strip_prefix("alive/attempt/").or_else(|| rest.strip_prefix("progress/"))?;
+        let rest = key.strip_prefix(&self.root)?.strip_prefix("/progress/")?;
         let (work, number) = rest.split_once('/')?;
         Some(Attempt { work: work.parse().ok()?, number: number.parse().ok()? })
     }
@@ -165,7 +152,7 @@ impl Keys {
         }
         // Trainers fetch too: to resume an earlier attempt's checkpoint.
         requests.push(self.checkpoint_fetch_any());
-        let tokens = vec![self.peer_alive_any(), self.attempt_alive_any()];
+        let tokens = vec![self.peer_alive_any()];
         let progress = vec![self.progress_any()];
         let grant = |flow, messages: &[AclMessage], keys: &[String]| Grant {
             flow,
@@ -304,12 +291,15 @@ mod tests {
         assert_eq!(keys.work(), "dglss/v1/ablation-2/work");
         let attempt = Attempt { work: Id([0xab; 16]), number: 3 };
         assert_eq!(
-            keys.attempt_alive(&attempt),
-            "dglss/v1/ablation-2/alive/attempt/abababab-abab-abab-abab-abababababab/3"
+            keys.progress(&attempt),
+            "dglss/v1/ablation-2/progress/abababab-abab-abab-abab-abababababab/3"
         );
-        assert_eq!(keys.parse_attempt(&keys.attempt_alive(&attempt)), Some(attempt));
         assert_eq!(keys.parse_attempt(&keys.progress(&attempt)), Some(attempt));
         let peer = Id([5; 16]);
+        assert_eq!(
+            keys.peer_alive(&peer),
+            "dglss/v1/ablation-2/alive/peer/05050505-0505-0505-0505-050505050505"
+        );
         assert_eq!(keys.parse_peer(&keys.peer_alive(&peer)), Some(peer));
         let hash = Sha256([0x5a; 32]);
         assert_eq!(keys.parse_checkpoint_fetch(&keys.checkpoint_fetch(&hash)), Some(hash));
@@ -320,9 +310,13 @@ mod tests {
         let keys = Keys::new("a").unwrap();
         let other = Keys::new("ab").unwrap();
         let attempt = Attempt { work: Id([1; 16]), number: 1 };
-        assert_eq!(keys.parse_attempt(&other.attempt_alive(&attempt)), None);
-        assert_eq!(keys.parse_attempt("dglss/v1/a/alive/attempt/not-a-uuid/1"), None);
-        assert_eq!(keys.parse_attempt("dglss/v1/a/alive/attempt/x"), None);
+        assert_eq!(keys.parse_attempt(&other.progress(&attempt)), None);
+        assert_eq!(keys.parse_attempt("dglss/v1/a/progress/not-a-uuid/1"), None);
+        assert_eq!(keys.parse_attempt("dglss/v1/a/progress/x"), None);
+        // The retired per-attempt liveliness keys name no attempt.
+        let old = format!("dglss/v1/a/alive/attempt/{}/1", attempt.work);
+        assert_eq!(keys.parse_attempt(&old), None);
+        assert_eq!(keys.parse_peer(&other.peer_alive(&Id([2; 16]))), None);
         assert_eq!(keys.parse_checkpoint_fetch("dglss/v1/a/ckpt/fetch/zz"), None);
     }
 
@@ -362,6 +356,14 @@ mod tests {
         );
         // Peers only ask, publish progress and hold tokens: nothing lets them serve or subscribe.
         for role in [Role::Trainer, Role::Evaluator] {
+            // The peer's own token stands for all its attempts: no other token is granted.
+            let tokens = keys
+                .grants(role)
+                .into_iter()
+                .find(|g| g.flow == Flow::Ingress && g.messages == [AclMessage::LivelinessToken])
+                .map(|g| g.keys)
+                .unwrap();
+            assert_eq!(tokens, [keys.peer_alive_any()], "{role:?}");
             for g in keys.grants(role) {
                 if g.flow == Flow::Ingress {
                     assert!(
@@ -379,14 +381,17 @@ mod tests {
         }
     }
 
+    #[cfg(feature = "bus")]
     fn cluster_file(name: &str) -> std::path::PathBuf {
         std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../cluster").join(name)
     }
 
+    #[cfg(feature = "bus")]
     /// The usernames of the shipped example, by role.
     const SHIPPED: &[(Role, &[&str])] =
         &[(Role::Trainer, &["trainer-01", "trainer-02"]), (Role::Evaluator, &["evaluator-01"])];
 
+    #[cfg(feature = "bus")]
     #[test]
     fn the_shipped_coordinator_config_grants_exactly_the_role_keys() {
         let expected = access_control_json5(SHIPPED);
@@ -401,6 +406,7 @@ mod tests {
         );
     }
 
+    #[cfg(feature = "bus")]
     #[test]
     fn every_shipped_peer_config_logs_in_with_a_known_user_of_its_role() {
         let dictionary = std::fs::read_to_string(cluster_file("credentials.txt")).unwrap();

@@ -1,6 +1,7 @@
 //! The peer side of the protocol, shared by trainer and evaluator peers: introduce yourself, ask
-//! for work, report on an attempt, keep the liveliness tokens up, and ride out a coordinator that
-//! is restarting (every request is retried until it answers or the peer is told to stop).
+//! for work, report on an attempt, keep the peer's liveliness token up (it stands for all the
+//! peer's attempts), and ride out a coordinator that is restarting (every request is retried
+//! until it answers or the peer is told to stop).
 //!
 //! What to do with the work is the caller's business (`trainer::peer`, `evaluator::peer`).
 
@@ -181,11 +182,6 @@ impl Client {
         if let Err(error) = self.bus.put(&key, &Message::Progress(progress)).await {
             tracing::debug!(%error, "progress not sent");
         }
-    }
-
-    /// Declares the liveliness token of an attempt; it lives until dropped.
-    pub async fn attempt_token(&self, attempt: &Attempt) -> Result<Token, PeerError> {
-        self.bus.token(&self.keys.attempt_alive(attempt)).await.map_err(PeerError::Bus)
     }
 
     /// Waits `pause`, or less if the peer is told to stop.

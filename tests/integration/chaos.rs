@@ -13,8 +13,8 @@ use std::time::{Duration, Instant, SystemTime};
 use coordinator::artifacts::{ArtifactStore, StoreConfig};
 use coordinator::scheduler::{AttemptOutcome, RunStatus, Snapshot};
 use coordinator::store::Store;
+use lidar::rng::SplitMix64;
 use protocol::{Id, Sha256};
-use trainer::data::rng::SplitMix64;
 
 use crate::cluster::{Cluster, Proc, Reference, SERIAL, metrics, reference};
 
@@ -54,22 +54,29 @@ impl Held {
     }
 }
 
-/// The value of `key=` in a log line, up to the next space, without quotes.
+/// The value of `key=` in a log line (a span's or an event's field), up to the next space or
+/// the span's closing brace, without quotes.
 fn field<'a>(line: &'a str, key: &str) -> Option<&'a str> {
-    let at = line.find(&format!(" {key}="))? + key.len() + 2;
-    let value = line[at..].split(' ').next()?;
+    let at = [format!(" {key}="), format!("{{{key}=")]
+        .iter()
+        .filter_map(|k| line.find(k.as_str()))
+        .min()?
+        + key.len()
+        + 2;
+    let value = line[at..].split([' ', '}']).next()?;
     Some(value.trim_matches('"'))
 }
 
-/// The last work a peer's log says it started: `training run=ID attempt=N ...` (trainer peer) or
-/// `evaluating run=ID target="NAME"` (evaluator peer).
+/// The last work a peer's log says it started: `attempt{run=ID attempt=N}: trainer::peer:
+/// training` (trainer peer) or `attempt{run=ID attempt=N target="NAME"}: evaluator::peer:
+/// evaluating` (evaluator peer).
 fn last_work(log: &str) -> Option<Held> {
     log.lines().rev().find_map(|line| {
         let run: Id = field(line, "run")?.parse().ok()?;
-        if line.contains(" training run=") {
+        if line.contains("trainer::peer: training") {
             let attempt = field(line, "attempt")?.parse().ok()?;
             Some(Held::Training { run, attempt })
-        } else if line.contains(" evaluating run=") {
+        } else if line.contains("evaluator::peer: evaluating") {
             let name = field(line, "target")?;
             let target = TARGETS.iter().position(|t| *t == name)? as u32;
             Some(Held::Evaluating { run, target })
@@ -77,6 +84,21 @@ fn last_work(log: &str) -> Option<Held> {
             None
         }
     })
+}
+
+/// Log lines as the peers write them (inside their `peer` and `attempt` spans) give their work.
+#[test]
+fn last_work_reads_the_attempt_span() {
+    let log = "2026-12-16T23:45:07Z  INFO peer{peer=e915636d-8a23-4d7f-b386-ab88a44a4e3b \
+        role=\"trainer\"}:attempt{run=90293bc7-7de7-55d8-a7c3-cc81284b525d attempt=2}: \
+        trainer::peer: training resume=None\n\
+        2026-12-16T23:46:03Z  INFO peer{peer=c7b3a729-a173-4e81-b2c5-856c3922d31e \
+        role=\"evaluator\"}:attempt{run=90293bc7-7de7-55d8-a7c3-cc81284b525d attempt=1 \
+        target=\"synthetic-poss\"}: evaluator::peer: evaluating\n";
+    let run: Id = "90293bc7-7de7-55d8-a7c3-cc81284b525d".parse().expect("an id");
+    let first = log.lines().next().expect("a line");
+    assert_eq!(last_work(first), Some(Held::Training { run, attempt: 2 }));
+    assert_eq!(last_work(log), Some(Held::Evaluating { run, target: 1 }));
 }
 
 /// Counted failures of the work `held` is part of, if the store shows it still running.

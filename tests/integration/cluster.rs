@@ -13,7 +13,7 @@ use std::time::{Duration, Instant};
 
 use coordinator::scheduler::{AttemptOutcome, RunStatus, Snapshot};
 use coordinator::store::Store;
-use integration::{free_endpoint, sweep_binary, wait_until};
+use integration::{free_endpoint, sweep_binary, wait_until, workspace_path};
 use protocol::Id;
 
 /// The process tests load both cores; one at a time keeps their timings honest.
@@ -21,11 +21,6 @@ pub static SERIAL: Mutex<()> = Mutex::new(());
 
 /// The bound on any one wait of these tests.
 pub const LIMIT: Duration = Duration::from_secs(240);
-
-/// The workspace root, as this test crate was built from (sweep files are relative to it).
-fn workspace() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
-}
 
 /// A `sweep` process with its output in a log file; killed when dropped.
 pub struct Proc {
@@ -56,7 +51,9 @@ impl Proc {
         argv.extend(args.iter().map(OsString::from));
         let child = Command::new(program)
             .args(argv)
-            .current_dir(workspace())
+            // The workspace root, as this test crate was built from (sweep files are relative
+            // to it).
+            .current_dir(workspace_path!(""))
             .env("RUST_LOG", "info,zenoh=error")
             .stdout(out.try_clone().expect("a second handle on the log"))
             .stderr(out)

@@ -255,7 +255,7 @@ fn an_evaluator_cut_off_mid_evaluation_has_its_late_score_refused() {
     let mut coordinator = c.coordinator("coordinator", LEASE_MS);
     let _t = c.peer_in("trainer", "trainer", Some(&ns_t.name), &endpoint_from(ns_t, &c));
     let e1 = c.peer_in("evaluator-1", "evaluator", Some(&ns_1.name), &endpoint_from(ns_1, &c));
-    wait_until(LIMIT, || e1.log().contains(" evaluating run=").then_some(()))
+    wait_until(LIMIT, || e1.log().contains("evaluator::peer: evaluating").then_some(()))
         .expect("evaluator-1 started an evaluation");
     // Past the checkpoint's fetch, into the inference (16 scans: seconds).
     std::thread::sleep(Duration::from_millis(300));

@@ -19,7 +19,7 @@ use std::time::Duration;
 
 use coordinator::scheduler::{RunStatus, Snapshot};
 use coordinator::store::Store;
-use integration::{free_endpoint, sweep_binary, wait_until};
+use integration::{free_endpoint, sweep_binary, wait_until, workspace_path};
 use protocol::transfer::{self, TransferOptions};
 use protocol::*;
 
@@ -30,12 +30,6 @@ const SWEEP: &str = "tests/sweeps/faults.yaml";
 const LIMIT: Duration = Duration::from_secs(240);
 /// How long a request that access control drops is waited for.
 const DENIED: Duration = Duration::from_secs(2);
-
-/// A path in this workspace. (Not `integration::workspace_path`: that crate's build may be
-/// shared with another checkout through the target dir, and `cluster/` must be this one's.)
-fn workspace_path(relative: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(relative)
-}
 
 /// A `sweep` process with its output in a log file; killed when dropped.
 struct Proc {
@@ -50,7 +44,7 @@ impl Proc {
         let out = File::create(&log).unwrap();
         let child = Command::new(sweep_binary())
             .args(args)
-            .current_dir(workspace_path(""))
+            .current_dir(workspace_path!(""))
             .env("RUST_LOG", "info,zenoh=error")
             .stdout(out.try_clone().unwrap())
             .stderr(out)
@@ -100,7 +94,7 @@ fn login(dir: &Path, name: &str, user: Option<(&str, &str)>) -> PathBuf {
 
 /// The password of `user` in the shipped credentials file.
 fn password(user: &str) -> String {
-    let text = std::fs::read_to_string(workspace_path("cluster/credentials.txt")).unwrap();
+    let text = std::fs::read_to_string(workspace_path!("cluster/credentials.txt")).unwrap();
     text.lines()
         .find_map(|l| l.trim().strip_prefix(user)?.strip_prefix(':').map(str::to_string))
         .unwrap_or_else(|| panic!("{user} is not in cluster/credentials.txt"))
@@ -108,7 +102,7 @@ fn password(user: &str) -> String {
 
 /// A session of this test as a client of `endpoint` with the shipped config of `identity`.
 async fn session_as(identity: &str, endpoint: &str) -> Result<Bus, BusError> {
-    session(workspace_path(&cluster(&format!("{identity}.json5"))), endpoint).await
+    session(workspace_path!(&cluster(&format!("{identity}.json5"))), endpoint).await
 }
 
 async fn session(file: PathBuf, endpoint: &str) -> Result<Bus, BusError> {
@@ -521,7 +515,7 @@ fn two_sweeps_on_one_network_in_two_namespaces_finish_with_only_their_own_runs()
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let base = std::fs::read_to_string(workspace_path(SWEEP)).unwrap();
+    let base = std::fs::read_to_string(workspace_path!(SWEEP)).unwrap();
     // Two sweeps that differ in their seed, so their run ids differ too.
     let a_file = d.join("iso-a.yaml");
     let b_file = d.join("iso-b.yaml");

@@ -3,7 +3,6 @@
 
 use std::time::Duration;
 
-use coordinator::spec;
 use integration::{eventually, free_endpoint, workspace_path};
 use protocol::*;
 
@@ -11,7 +10,7 @@ use protocol::*;
 async fn expanded_runs_travel_the_wire_intact() {
     let mut runs = Vec::new();
     for file in ["sweeps/smoke.yaml", "sweeps/ablation.yaml", "sweeps/methods.yaml"] {
-        let sweep = spec::load(&workspace_path(file)).unwrap();
+        let sweep = spec::load(&workspace_path!(file)).unwrap();
         runs.extend(sweep.runs());
     }
     assert!(runs.len() >= 8 + 12, "{} runs", runs.len());

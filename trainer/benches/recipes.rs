@@ -16,12 +16,13 @@ use std::time::Duration;
 use burn::optim::GradientsParams;
 use burn::tensor::Device;
 use criterion::{Criterion, SamplingMode, criterion_group, criterion_main};
+use lidar::batch::{Batch, Sample, make_batch};
+use lidar::source::{Purpose, Source};
 use protocol::run::*;
-use trainer::data::batch::{Batch, Sample, make_batch};
 use trainer::method::Objective;
+use trainer::model::Network;
+use trainer::train::TrainPlan;
 use trainer::train::run::class_counts;
-use trainer::train::source::{Purpose, Source};
-use trainer::train::{Network, TrainPlan};
 
 /// The `small` run of `method` with its sweep-default switches.
 fn spec(method: Method) -> RunSpec {
@@ -81,7 +82,7 @@ fn bench(c: &mut Criterion) {
             Source::open(&s.source, Purpose::Train, s.data.train_scans, None).expect("source");
         let batch = batch(&plan, &source);
         let counts = class_counts(&plan, &source).expect("class counts");
-        let mut objective = Objective::new(&plan, &counts).expect("objective");
+        let mut objective = Objective::new(&plan.spec, &plan.batch, &counts).expect("objective");
         let mut optim = plan.optimizer();
         let mut net = Some(Network::init(&plan.model, &device).expect("network"));
         eprintln!(

@@ -20,11 +20,11 @@ use burn::module::Module;
 
 use burn::tensor::{Device, Tensor, TensorData};
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
-use trainer::data::Dataset;
-use trainer::data::kernel_map::{Coord, submanifold};
-use trainer::data::rng::SplitMix64;
-use trainer::data::synth::{Domain, generate};
-use trainer::data::voxel::{VoxelConfig, voxelize};
+use lidar::Dataset;
+use lidar::kernel_map::{Coord, submanifold};
+use lidar::rng::SplitMix64;
+use lidar::synth::{Domain, generate};
+use lidar::voxel::{VoxelConfig, voxelize};
 use trainer::model::{Depth, MinkUNetConfig, NetMaps};
 use trainer::sparse::{DeviceMap, SparseError, sparse_conv, sparse_conv_composed};
 

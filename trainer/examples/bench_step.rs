@@ -39,12 +39,12 @@ use burn::optim::decay::WeightDecayConfig;
 use burn::optim::momentum::MomentumConfig;
 use burn::optim::{GradientsParams, SgdConfig};
 use burn::tensor::{Device, Int, Tensor, TensorData};
+use lidar::kernel_map::{Coord, submanifold, unet_maps};
+use lidar::rng::SplitMix64;
+use lidar::synth::{Domain, generate};
+use lidar::voxel::{VoxelConfig, voxelize};
+use lidar::{Dataset, IGNORE, NUM_CLASSES};
 use serde_json::{Value, json};
-use trainer::data::kernel_map::{Coord, submanifold, unet_maps};
-use trainer::data::rng::SplitMix64;
-use trainer::data::synth::{Domain, generate};
-use trainer::data::voxel::{VoxelConfig, voxelize};
-use trainer::data::{Dataset, IGNORE, NUM_CLASSES};
 use trainer::model::maps::{STEM_KERNEL, UNET_DEPTH};
 use trainer::model::{Depth, MinkUNetConfig, NetMaps};
 use trainer::sparse::{DeviceMap, SparseError, sparse_conv, sparse_conv_composed};
@@ -99,7 +99,7 @@ enum BenchError {
     Sparse(#[from] SparseError),
     /// Building the scan, voxels or kernel maps failed.
     #[error("{0}")]
-    Data(#[from] trainer::data::DataError),
+    Data(#[from] lidar::DataError),
     /// A tensor did not convert back to f32 values.
     #[error("reading a {what} tensor back: {detail}")]
     Readback {

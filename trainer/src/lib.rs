@@ -1,12 +1,14 @@
-//! The training side of the sweep tool: LiDAR data (readers, synthetic domains, label noise,
-//! augmentations, voxels and kernel maps), sparse convolution and MinkUNet in burn, and, in later
-//! layers, losses, methods and the training loop.
+//! The training side of the sweep tool, on burn: sparse convolution, MinkUNet, the loss terms,
+//! the methods' recipes and the training loop; the trainer peer. The data it trains on (readers,
+//! synthetic domains, noise, augmentations, voxels, kernel maps, batches) is the `lidar` crate.
+//!
+//! Layers, each importing only those below it: `train` → `method` → {`loss`, `model`} →
+//! `sparse`; `peer` drives `train` from the bus.
 //!
 //! This crate is not the orchestration: it never touches Zenoh directly and knows nothing of
 //! sweeps. It is plain synchronous code, so that every part can be tested without a network.
 
 pub mod alloc;
-pub mod data;
 pub mod device;
 pub mod loss;
 pub mod method;

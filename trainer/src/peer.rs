@@ -20,8 +20,8 @@ use protocol::{
 use tokio::sync::mpsc;
 
 use crate::device::ComputeDevice;
-use crate::train::source::{Purpose, Source};
 use crate::train::{Checkpoint, TrainError, TrainEvent, TrainPlan, train};
+use lidar::source::{Purpose, Source};
 
 /// How a trainer peer works.
 #[derive(Clone, Debug)]
@@ -56,7 +56,9 @@ enum FromTraining {
 }
 
 /// Serves training work until the coordinator says the sweep is finished or the peer is told to
-/// stop.
+/// stop. Everything it logs is inside a `peer` span (peer id, role), and each attempt's inside an
+/// `attempt` span (run id, attempt number), the training thread's too.
+#[tracing::instrument(name = "peer", skip_all, fields(peer = %client.peer(), role = "trainer"))]
 pub async fn serve(client: &mut Client, opts: &TrainerOptions) -> Result<(), PeerError> {
     while let Some(work) = client.next_task().await? {
         if let Work::Train(assignment) = work {
@@ -67,13 +69,13 @@ pub async fn serve(client: &mut Client, opts: &TrainerOptions) -> Result<(), Pee
 }
 
 /// One training attempt, from its assignment to its report.
+#[tracing::instrument(name = "attempt", skip_all, fields(run = %a.attempt.work, attempt = a.attempt.number))]
 async fn train_attempt(client: &Client, a: Assignment, opts: &TrainerOptions) {
     let attempt = a.attempt;
     // No token per attempt: the peer's own liveliness token stands for every attempt it holds
     // (a dead peer's attempts are fenced with it), and a new token key per attempt made Zenoh's
     // key matching, and so every message, slower with each attempt a coordinator had seen.
-    tracing::info!(run = %attempt.work, attempt = attempt.number, resume = ?a.resume.map(|r| r.step),
-        "training");
+    tracing::info!(resume = ?a.resume.map(|r| r.step), "training");
     let plan = match TrainPlan::new(&a.spec) {
         Ok(p) => p,
         Err(e) => return client.deliver(&failed(attempt, e.failure_kind(), e.to_string())).await,
@@ -98,8 +100,10 @@ async fn train_attempt(client: &Client, a: Assignment, opts: &TrainerOptions) {
     let worker = {
         let (cancel, data_root, spec) = (Arc::clone(&cancel), opts.data_root.clone(), a.spec);
         let every = opts.progress_every;
+        let span = tracing::Span::current();
         std::thread::Builder::new().name(format!("train-{}", attempt.work.short())).spawn(
             move || {
+                let _span = span.enter();
                 let result = (|| {
                     let source = Source::open(
                         &spec.source,

@@ -22,8 +22,6 @@ use tokio::sync::watch;
 pub struct PeerOptions {
     /// Size of each fake checkpoint in bytes.
     pub checkpoint_bytes: usize,
-    /// Declare a liveliness token per attempt (real peers do not any more).
-    pub tokens: bool,
     /// Evaluators fetch the checkpoint (real evaluators do).
     pub fetch: bool,
 }
@@ -35,8 +33,6 @@ pub struct Samples {
     pub dispatch: Vec<Duration>,
     /// WorkRequest → `Idle` (the peer then waits `retry_after_ms`).
     pub idle: Vec<Duration>,
-    /// Declaring the attempt's liveliness token.
-    pub token: Vec<Duration>,
     /// Uploading the checkpoint (trainers).
     pub upload: Vec<Duration>,
     /// Fetching the checkpoint (evaluators).
@@ -58,7 +54,6 @@ impl Samples {
     pub fn merge(&mut self, other: Samples) {
         self.dispatch.extend(other.dispatch);
         self.idle.extend(other.idle);
-        self.token.extend(other.token);
         self.upload.extend(other.upload);
         self.fetch.extend(other.fetch);
         self.report.extend(other.report);
@@ -134,10 +129,6 @@ pub async fn peer(
         match work {
             Work::Train(a) => {
                 s.dispatch.push(took);
-                let t = Instant::now();
-                let _token =
-                    if o.tokens { Some(client.attempt_token(&a.attempt).await?) } else { None };
-                s.token.push(t.elapsed());
                 let bytes = fake_checkpoint(a.attempt.work, checkpoint_bytes);
                 let t = Instant::now();
                 let upload = transfer::upload(
@@ -189,10 +180,6 @@ pub async fn peer(
             Work::Evaluate(task) => {
                 s.dispatch.push(took);
                 let received = Instant::now();
-                let t = Instant::now();
-                let _token =
-                    if o.tokens { Some(client.attempt_token(&task.attempt).await?) } else { None };
-                s.token.push(t.elapsed());
                 if o.fetch {
                     let t = Instant::now();
                     let bytes =

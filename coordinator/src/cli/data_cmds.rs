@@ -1,5 +1,5 @@
 //! `sweep data ...`: generate the synthetic domains in their real datasets' layouts, render a scan
-//! as a bird's-eye PNG, and check a split on disk. The work is done by `trainer::data`; this
+//! as a bird's-eye PNG, and check a split on disk. The work is done by `lidar`; this
 //! module parses arguments, reports progress on stderr and names paths in its errors.
 
 use std::io::Write;
@@ -9,11 +9,12 @@ use std::time::Instant;
 
 use anyhow::{Context, bail};
 use clap::{Args, Subcommand, ValueEnum};
-use trainer::data::reader::{DatasetReader, NuScenesOptions, ScanEntry, Split};
-use trainer::data::synth::bev::{BevConfig, render};
-use trainer::data::synth::write::{WriteConfig, write_split};
-use trainer::data::synth::{self, Domain};
-use trainer::data::{CLASS_NAMES, Dataset, Scan, ScanId, kitti, nuscenes};
+use lidar::ScanEntry;
+use lidar::reader::{DatasetReader, NuScenesOptions, Split};
+use lidar::synth::write::{WriteConfig, write_split};
+use lidar::synth::{self, Domain};
+use lidar::{CLASS_NAMES, Dataset, Scan, ScanId, kitti, nuscenes};
+use plot::bev::{BevConfig, render};
 
 /// The `data` subcommands.
 #[derive(Subcommand, Debug)]
@@ -211,7 +212,7 @@ fn show_cmd(args: &ShowArgs) -> anyhow::Result<ExitCode> {
     if !(64..=8192).contains(&args.pixels) {
         bail!("--pixels must be between 64 and 8192, got {}", args.pixels);
     }
-    let img = render(&scan, &BevConfig { half_extent, pixels: args.pixels, title });
+    let img = render(&scan, &BevConfig { half_extent, pixels: args.pixels, title })?;
     let png = img.to_png()?;
     std::fs::write(&args.out, png).with_context(|| format!("writing {}", args.out.display()))?;
     println!("wrote {} ({}x{}, {} points)", args.out.display(), img.width, img.height, scan.len());

@@ -15,7 +15,6 @@ use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use coordinator::scheduler::{self, Counts, Level, RunStatus};
 use coordinator::serve::{Notice, ServeOptions, coordinator_id, serve};
-use coordinator::spec;
 use coordinator::store::Store;
 use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
 use protocol::peer::Client;
@@ -514,7 +513,7 @@ pub fn status(args: StatusArgs) -> Result<ExitCode> {
     }
     drop(out);
     if let Some(sweep) = sweep {
-        let collected = coordinator::report::table::collect(&sweep, &snapshot);
+        let collected = coordinator::report::model::collect(&sweep, &snapshot);
         let paper = coordinator::report::paper::Paper::embedded();
         let report = coordinator::report::table::build(&collected, &paper);
         writeln!(std::io::stdout().lock(), "\n{}", coordinator::report::render::text(&report))?;

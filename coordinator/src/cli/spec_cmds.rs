@@ -1,5 +1,5 @@
 //! `sweep validate` and `sweep expand`: check a sweep file, list the runs it expands to. Pure
-//! work happens in `coordinator::spec`; this module reads arguments and prints.
+//! work happens in `spec`; this module reads arguments and prints.
 
 use std::io::{self, BufWriter, Write};
 use std::path::{Path, PathBuf};
@@ -7,9 +7,9 @@ use std::process::ExitCode;
 
 use anyhow::Context as _;
 use clap::{Args, ValueEnum};
-use coordinator::spec::schema::{self, KEYS, Key};
-use coordinator::spec::{self, Diagnostic, Run, SpecError, Sweep};
 use serde::Serialize;
+use spec::schema::{self, KEYS, Key};
+use spec::{Diagnostic, Run, SpecError, Sweep};
 
 /// Arguments of `sweep validate`.
 #[derive(Args, Debug)]

@@ -6,8 +6,8 @@ use std::collections::HashMap;
 
 use protocol::Id;
 
+use super::model::{Collected, Group, mean_std, series_name};
 use super::plot::{BarChart, BarGroup, LineChart, Series};
-use super::table::{Collected, Group, mean_std, rule_of, series_name};
 use crate::store::CurvePoint;
 
 /// One chart and the file stem it is written under.
@@ -113,11 +113,10 @@ pub fn noise_charts(c: &Collected) -> Vec<Chart> {
 /// Per target, the mean IoU of each scored class, a bar group per row.
 #[must_use]
 pub fn class_charts(c: &Collected) -> Vec<Chart> {
-    let names = trainer::data::CLASS_NAMES;
+    let names = lidar::CLASS_NAMES;
     let mut out = Vec::new();
     for (t, target) in c.targets.iter().enumerate() {
-        let scored: Vec<usize> =
-            rule_of(&target.name).scored().iter().map(|&l| usize::from(l) - 1).collect();
+        let scored: Vec<usize> = target.rule.scored().iter().map(|&l| usize::from(l) - 1).collect();
         let groups: Vec<BarGroup> = c
             .groups
             .iter()

@@ -8,14 +8,14 @@ use std::path::Path;
 
 use evaluator::figure::{self, FigureConfig};
 use evaluator::infer::{InferConfig, predict};
+use lidar::source::{Purpose, Source, dataset_of};
 use protocol::Id;
 use trainer::train::Checkpoint;
-use trainer::train::source::{Purpose, Source, dataset_of};
 
 use super::charts::{row_name, slug};
-use super::table::Collected;
+use super::model::Collected;
 use crate::scheduler::Snapshot;
-use crate::spec::Sweep;
+use spec::Sweep;
 
 /// One drawn figure.
 #[derive(Clone, Debug)]

@@ -1,15 +1,17 @@
 //! Reports: a sweep's results as the paper's tables and figures, for the terminal, Markdown, CSV,
 //! JSON, SVG/PNG charts and one self-contained HTML page.
 //!
-//! The core is pure: [`table::collect`] groups a sweep's runs over seeds and scores the stored
-//! confusion matrices; [`table::build`] lays them out as the sweep's `report` block asks (Table
-//! I–IV) beside the published numbers ([`paper`]); [`render`] and [`charts`] turn that into
-//! text and chart data; [`page`] into the HTML page. [`generate`] is the I/O edge: it reads the
+//! The core is pure: [`model`] is the data — [`model::collect`] groups a sweep's runs over seeds
+//! and scores the stored confusion matrices, [`model::Report`] is a filled table; [`table::build`]
+//! lays the runs out as the sweep's `report` block asks (Table I–IV) beside the published numbers
+//! ([`paper`]); the views [`render`] and [`charts`] turn a report into text and chart data,
+//! [`page`] into the HTML page. [`generate`] is the I/O edge: it reads the
 //! store and writes the files. Not here: printing (the CLI does it).
 
 pub mod charts;
 pub mod figures;
 pub mod html;
+pub mod model;
 pub mod paper;
 pub mod plot;
 pub mod render;
@@ -20,10 +22,10 @@ mod tests;
 use std::path::{Path, PathBuf};
 
 use charts::{Chart, ChartKind};
-use table::Report;
+use model::Report;
 
-use crate::spec::{self, Sweep};
 use crate::store::{self, CurvePoint, Store};
+use spec::{self, Sweep};
 
 /// Why a report could not be made; every variant names the file or folder.
 #[derive(Debug, thiserror::Error)]
@@ -131,7 +133,7 @@ pub fn generate(
     let snapshot = store.load()?;
     let curves = store.curves()?;
     drop(store);
-    let collected = table::collect(sweep, &snapshot);
+    let collected = model::collect(sweep, &snapshot);
     let report = table::build(&collected, &paper::Paper::embedded());
     let charts = all_charts(&collected, &curves);
     let (figures, figure_notes) = if options.figures {
@@ -172,7 +174,7 @@ pub fn generate(
 
 /// Every chart of a report: Fig. 1, per-class bars, training curves.
 #[must_use]
-pub fn all_charts(collected: &table::Collected, curves: &[CurvePoint]) -> Vec<Chart> {
+pub fn all_charts(collected: &model::Collected, curves: &[CurvePoint]) -> Vec<Chart> {
     let mut charts = charts::noise_charts(collected);
     charts.extend(charts::class_charts(collected));
     charts.extend(charts::curve_charts(collected, curves));

@@ -6,7 +6,9 @@
 //! name are those of the paper's recipe for its method ([`Recipe::published`]).
 //! Not here: which of our runs form a row (see `table`).
 
-use protocol::run::{Branch, Method};
+use lidar::Dataset;
+use lidar::source::dataset_of;
+use protocol::run::{Branch, Domain, Method};
 use serde::Deserialize;
 
 /// The file's text, shipped with the binary so a report needs no data folder.
@@ -28,17 +30,13 @@ pub enum PaperTable {
 /// A domain letter of the paper: K (SemanticKITTI), N (nuScenes), P (SemanticPOSS).
 pub type Letter = char;
 
-/// The domain letter of one of our target names (`synthetic-kitti` → K, `nuscenes` → N, ...).
+/// The paper's letter of a domain: that of the dataset it is or imitates (`synthetic-kitti` → K).
 #[must_use]
-pub fn letter_of(target: &str) -> Option<Letter> {
-    if target.contains("kitti") {
-        Some('K')
-    } else if target.contains("nuscenes") {
-        Some('N')
-    } else if target.contains("poss") {
-        Some('P')
-    } else {
-        None
+pub fn letter_of(domain: &Domain) -> Letter {
+    match dataset_of(domain) {
+        Dataset::SemanticKitti => 'K',
+        Dataset::NuScenes => 'N',
+        Dataset::SemanticPoss => 'P',
     }
 }
 

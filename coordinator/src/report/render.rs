@@ -3,7 +3,7 @@
 
 use std::fmt::Write as _;
 
-use super::table::{Cell, Report};
+use super::model::{Cell, Report};
 
 /// A cell as it reads in tables: `12.34 ± 0.56`, `(n=2)` when fewer seeds than the row's runs
 /// have a value, `-` when none has, `n/a` where the domain does not score the class.

@@ -1,261 +1,17 @@
-//! The pure core of a report: from a sweep and its store's snapshot to the paper's table in the
-//! layout the sweep asks for, with mean ± sample std over seeds and the published value and
-//! delta beside each cell whose configuration the paper has. No I/O, no clock.
+//! The paper's table layouts (Tables I–IV): from the [`Collected`] runs to a [`Report`] in the
+//! layout the sweep asks for, with the published value and delta beside each cell whose
+//! configuration the paper has. Pure: no I/O, no clock.
 //!
-//! Runs that differ only in their seed form one row. AM and HM are computed per seed from that
-//! seed's per-domain mIoU, then averaged over seeds like every other cell; they are always
-//! recomputed, never read from anywhere, over K and N (the paper's definition in most rows) and
-//! over every target.
+//! AM and HM are computed per seed from that seed's per-domain mIoU, then averaged over seeds
+//! like every other cell; they are always recomputed, never read from anywhere, over K and N (the
+//! paper's definition in most rows) and over every target.
 
-use std::collections::HashMap;
+use evaluator::DomainScore;
 
-use evaluator::{Confusion, DomainScore, ScoringRule};
-use protocol::Id;
-use protocol::run::{Branch, Method, NoiseKind};
-use serde::Serialize;
-
-use super::paper::{Letter, Paper, PaperRow, PaperTable, Recipe, letter_of};
-use crate::scheduler::{RunStatus, Snapshot};
-use crate::spec::schema::{KEYS, values_of};
-use crate::spec::{Column, Layout, Sweep};
-
-/// One of our target domains.
-#[derive(Clone, Debug, PartialEq, Serialize)]
-pub struct Target {
-    /// The domain's name in the sweep file.
-    pub name: String,
-    /// The paper's letter for it, if it has one.
-    pub letter: Option<char>,
-}
-
-/// The scores of one run of a row.
-#[derive(Clone, Debug, PartialEq)]
-pub struct RunScores {
-    /// The run.
-    pub id: Id,
-    /// Its training seed.
-    pub seed: u64,
-    /// Its status in the store.
-    pub status: RunStatus,
-    /// Per target (in the sweep's order): the score, if stored and readable.
-    pub scores: Vec<Option<DomainScore>>,
-}
-
-/// Runs that differ only in their seed.
-#[derive(Clone, Debug, PartialEq)]
-pub struct Group {
-    /// The values of the report's group columns.
-    pub values: Vec<String>,
-    /// The run's label (the same for every seed).
-    pub label: String,
-    /// Method, noise ratio and switches, for the paper lookup and the charts.
-    pub recipe: Recipe,
-    /// Whether the noise is the paper's kind (symmetric).
-    pub symmetric: bool,
-    /// Its runs, in grid order.
-    pub runs: Vec<RunScores>,
-}
-
-/// A sweep's runs grouped over seeds, with their scores.
-#[derive(Clone, Debug, PartialEq)]
-pub struct Collected {
-    /// The sweep's name.
-    pub sweep: String,
-    /// The layout asked for.
-    pub layout: Layout,
-    /// The group columns' names.
-    pub columns: Vec<String>,
-    /// The source domain's name.
-    pub source: String,
-    /// The targets.
-    pub targets: Vec<Target>,
-    /// The rows, in grid order of their first run.
-    pub groups: Vec<Group>,
-    /// Problems met while reading the scores (a bad matrix), for the notes.
-    pub problems: Vec<String>,
-}
-
-/// Groups the sweep's runs over seeds and scores their stored confusion matrices.
-#[must_use]
-pub fn collect(sweep: &Sweep, snapshot: &Snapshot) -> Collected {
-    let report = sweep.report();
-    let targets: Vec<Target> = sweep
-        .targets()
-        .iter()
-        .map(|t| Target { name: t.name().to_string(), letter: letter_of(t.name()) })
-        .collect();
-    let status: HashMap<Id, RunStatus> = snapshot.runs.iter().map(|r| (r.id, r.status)).collect();
-    let mut metrics = HashMap::new();
-    for m in &snapshot.metrics {
-        metrics.insert((m.run, m.target_index), &m.confusion);
-    }
-    let mut problems = Vec::new();
-    let mut groups: Vec<Group> = Vec::new();
-    let mut by_key: HashMap<String, usize> = HashMap::new();
-    for run in sweep.runs() {
-        let id = Id::from(run.id);
-        let scores = run
-            .spec
-            .targets
-            .iter()
-            .enumerate()
-            .map(|(t, target)| {
-                let matrix = metrics.get(&(id, t as u32))?;
-                match Confusion::from_wire(matrix) {
-                    Ok(c) => Some(c.score(rule_of(target.name()))),
-                    Err(e) => {
-                        problems.push(format!("run {id} on {}: {e}", target.name()));
-                        None
-                    }
-                }
-            })
-            .collect();
-        let scores = RunScores {
-            id,
-            seed: run.spec.seed,
-            status: status.get(&id).copied().unwrap_or(RunStatus::Pending),
-            scores,
-        };
-        let mut key_spec = run.spec.clone();
-        key_spec.seed = 0;
-        // The resolved config without its seed; serialising a RunSpec cannot fail.
-        let key = serde_json::to_string(&key_spec).unwrap_or_default() + &run.label;
-        if let Some(&g) = by_key.get(&key) {
-            groups[g].runs.push(scores);
-            continue;
-        }
-        let values = values_of(&run.spec);
-        let shown = report
-            .columns
-            .iter()
-            .map(|c| match c {
-                Column::Label => run.label.clone(),
-                Column::Key(k) => KEYS[*k as usize].show(values[*k as usize]),
-            })
-            .collect();
-        let c = &run.spec.components;
-        by_key.insert(key, groups.len());
-        groups.push(Group {
-            values: shown,
-            label: run.label.clone(),
-            recipe: Recipe {
-                method: run.spec.method,
-                noise: run.spec.noise.ratio,
-                polarmix: c.polarmix,
-                npn: c.npn,
-                branch: c.branch,
-            },
-            symmetric: run.spec.noise.kind == NoiseKind::Symmetric,
-            runs: vec![scores],
-        });
-    }
-    Collected {
-        sweep: sweep.name().to_string(),
-        layout: report.layout,
-        columns: report.columns.iter().map(|c| c.name().to_string()).collect(),
-        source: sweep.source().name().to_string(),
-        targets,
-        groups,
-        problems,
-    }
-}
-
-/// The scoring rule of a target domain: SemanticPOSS's rules for POSS-like domains.
-#[must_use]
-pub fn rule_of(target: &str) -> ScoringRule {
-    if letter_of(target) == Some('P') { ScoringRule::Poss } else { ScoringRule::AllClasses }
-}
-
-/// One cell: our mean ± sample std over the seeds that have a value, and the paper's value.
-#[derive(Clone, Debug, PartialEq, Serialize)]
-pub struct Cell {
-    /// Mean over seeds, in % (`None`: no seed has a value).
-    pub mean: Option<f64>,
-    /// Sample standard deviation over seeds (`None` below two values).
-    pub std: Option<f64>,
-    /// Seeds with a value.
-    pub n: usize,
-    /// The published value, in %, where the configuration matches.
-    pub paper: Option<f64>,
-    /// `mean - paper`.
-    pub delta: Option<f64>,
-    /// False where the domain does not score this class (SemanticPOSS): not a missing value.
-    pub scored: bool,
-}
-
-impl Cell {
-    /// The cell of `values` beside the published `paper`.
-    #[must_use]
-    pub fn of(values: &[f64], paper: Option<f64>) -> Cell {
-        let (mean, std) = mean_std(values);
-        Cell {
-            mean,
-            std,
-            n: values.len(),
-            paper,
-            delta: mean.zip(paper).map(|(m, p)| m - p),
-            scored: true,
-        }
-    }
-
-    fn unscored() -> Cell {
-        Cell { mean: None, std: None, n: 0, paper: None, delta: None, scored: false }
-    }
-}
-
-/// Mean and sample standard deviation (n − 1 in the denominator; `None` below two values).
-#[must_use]
-pub fn mean_std(values: &[f64]) -> (Option<f64>, Option<f64>) {
-    if values.is_empty() {
-        return (None, None);
-    }
-    let n = values.len() as f64;
-    let mean = values.iter().sum::<f64>() / n;
-    let std = (values.len() > 1)
-        .then(|| (values.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / (n - 1.0)).sqrt());
-    (Some(mean), std)
-}
-
-/// One row of a table.
-#[derive(Clone, Debug, PartialEq, Serialize)]
-pub struct Row {
-    /// The values of the group columns.
-    pub groups: Vec<String>,
-    /// Runs in the row (one per seed).
-    pub runs: usize,
-    /// Their seeds.
-    pub seeds: Vec<u64>,
-    /// The published row it is compared with, by its name in the paper.
-    pub paper_row: Option<String>,
-    /// One cell per value column.
-    pub cells: Vec<Cell>,
-}
-
-/// A report: one of the paper's tables filled with a sweep's numbers.
-#[derive(Clone, Debug, PartialEq, Serialize)]
-pub struct Report {
-    /// The sweep's name.
-    pub sweep: String,
-    /// `table1` .. `table4`.
-    pub layout: String,
-    /// The table's caption.
-    pub title: String,
-    /// What the published and our numbers were measured on.
-    pub provenance: String,
-    /// Source domain.
-    pub source: String,
-    /// Target domains.
-    pub targets: Vec<Target>,
-    /// Names of the group columns (the row keys).
-    pub group_columns: Vec<String>,
-    /// Names of the value columns.
-    pub value_columns: Vec<String>,
-    /// The rows.
-    pub rows: Vec<Row>,
-    /// Footnotes: definitions, missing values, caveats.
-    pub notes: Vec<String>,
-}
-
+use super::model::{Cell, Collected, Group, Report, Row};
+use super::paper::{Letter, Paper, PaperRow, PaperTable};
+use crate::scheduler::RunStatus;
+use spec::Layout;
 /// AM/HM columns: which target indices each is over.
 struct MeanColumn {
     name: String,
@@ -288,7 +44,7 @@ pub fn build(c: &Collected, paper: &Paper) -> Report {
                 let scored: Vec<&DomainScore> =
                     g.runs.iter().filter_map(|r| r.scores.get(t)?.as_ref()).collect();
                 let at = |class: usize| target.letter.and_then(|l| p?.iou_on(l, class));
-                let rule = rule_of(&target.name);
+                let rule = target.rule;
                 let mut cells: Vec<Cell> = (0..evaluator::score::CLASSES)
                     .map(|class| {
                         if !rule.scored().contains(&(class as u8 + 1)) {
@@ -504,22 +260,4 @@ fn duplicate_notes(columns: &[String], rows: &[Row], notes: &mut Vec<String>) {
             ));
         }
     }
-}
-
-/// A method and its switches as a series name for charts: the method, and the switches that
-/// vary among the rows of that method.
-#[must_use]
-pub fn series_name(groups: &[Group], g: &Group) -> String {
-    let same: Vec<&Group> = groups.iter().filter(|o| o.recipe.method == g.recipe.method).collect();
-    let mut name = g.recipe.method.name().to_string();
-    if same.iter().any(|o| o.recipe.polarmix != g.recipe.polarmix) {
-        name += if g.recipe.polarmix { " +PolarMix" } else { " -PolarMix" };
-    }
-    if same.iter().any(|o| o.recipe.npn != g.recipe.npn) && g.recipe.method != Method::Npn {
-        name += if g.recipe.npn { " +NPN" } else { " -NPN" };
-    }
-    if same.iter().any(|o| o.recipe.branch != g.recipe.branch) && g.recipe.branch != Branch::None {
-        name += &format!(" {} branch", g.recipe.branch.name());
-    }
-    name
 }

@@ -5,13 +5,14 @@
 use protocol::run::{Branch, Method};
 use protocol::{ConfusionMatrix, Id};
 
+use super::model::{self, Collected, Report, mean_std};
 use super::paper::{Paper, PaperTable, Recipe};
-use super::table::{self, Collected, Report, mean_std};
+use super::table;
 use super::{ReportError, charts, generate, load_sweep, render};
 use crate::scheduler::{Action, Record, RunStatus, Snapshot, StoredMetric};
-use crate::spec::{self, Run, Sweep};
 use crate::store::tests::TempDir;
 use crate::store::{CurvePoint, Store};
+use spec::{self, Run, Sweep};
 
 fn close(a: f64, b: f64) -> bool {
     (a - b).abs() < 1e-9
@@ -68,7 +69,7 @@ fn sweep(text: &str) -> Sweep {
 }
 
 fn report_of(sweep: &Sweep, snapshot: &Snapshot) -> (Collected, Report) {
-    let collected = table::collect(sweep, snapshot);
+    let collected = model::collect(sweep, snapshot);
     let report = table::build(&collected, &Paper::embedded());
     (collected, report)
 }
@@ -278,7 +279,7 @@ fn training_curves_become_a_loss_chart_and_an_lr_chart_per_run() {
         losses: vec![("wce".into(), loss), ("total".into(), loss * 2.0)],
     };
     let curves = [point(20, 1.0), point(10, 2.0), point(30, f64::NAN)];
-    let collected = table::collect(&s, &snapshot);
+    let collected = model::collect(&s, &snapshot);
     let out = charts::curve_charts(&collected, &curves);
     assert_eq!(
         out.iter().map(|c| c.name.as_str()).collect::<Vec<_>>(),
@@ -349,7 +350,7 @@ fn figures_name_what_is_missing_instead_of_failing() {
     let run = Id::from(runs[0].id);
     store.apply(2, &[Action::Persist(Record::Trained { run, checkpoint: ckpt })]).expect("trained");
     let snapshot = Snapshot { runs: store.load().expect("load").runs, ..snapshot };
-    let collected = table::collect(&s, &snapshot);
+    let collected = model::collect(&s, &snapshot);
     let (figures, notes) = super::figures::draw(dir.path(), &s, &collected, &snapshot);
     assert!(figures.is_empty());
     assert_eq!(notes.len(), 2, "{notes:?}");

@@ -29,13 +29,13 @@
 //!
 //! # Fencing
 //!
-//! Every attempt has a lease of `lease_ms`, renewed by progress, stored checkpoints and
-//! liveliness ([`Event::AttemptAlive`]). An attempt whose lease expires, whose liveliness token or
-//! peer disappears, or that reports a failure is fenced: every later message quoting it gets a
-//! `Refusal { kind: StaleAttempt }` and changes nothing. The work goes back to pending to resume
-//! from its latest checkpoint, after a backoff that doubles per counted failure. Attempt numbers
-//! only grow, also across a coordinator restart ([`Scheduler::restore`]), so a peer from before a
-//! restart is fenced too.
+//! Every attempt has a lease of `lease_ms`, renewed by progress and stored checkpoints. An
+//! attempt whose lease expires, whose peer disappears (the peer's liveliness token stands for all
+//! its attempts: [`Event::PeerGone`]), or that reports a failure is fenced: every later message
+//! quoting it gets a `Refusal { kind: StaleAttempt }` and changes nothing. The work goes back to
+//! pending to resume from its latest checkpoint, after a backoff that doubles per counted
+//! failure. Attempt numbers only grow, also across a coordinator restart
+//! ([`Scheduler::restore`]), so a peer from before a restart is fenced too.
 //!
 //! # Determinism
 //!
@@ -57,7 +57,7 @@ use protocol::{
 };
 use uuid::Uuid;
 
-use crate::spec::Run;
+use spec::Run;
 
 pub use record::{
     Action, AttemptOutcome, Event, Level, Record, RunStatus, Snapshot, StoredAttempt,
@@ -525,17 +525,6 @@ impl Scheduler {
             Event::RunFinished(finished) => self.run_finished(now, finished, &mut out),
             Event::RunFailed(failed) => self.run_failed(now, failed, &mut out),
             Event::EvalResult(result) => self.eval_result(now, result, &mut out),
-            Event::AttemptAlive(attempt) => {
-                if let Ok(r) = self.check(attempt) {
-                    self.renew(r, now);
-                }
-            }
-            Event::AttemptGone(attempt) => {
-                if let Ok(r) = self.check(attempt) {
-                    let text = "its liveliness token disappeared".to_string();
-                    self.end_attempt(r, AttemptOutcome::Lost, text, now, &mut out);
-                }
-            }
             Event::PeerGone(peer) => self.peer_gone(now, peer, &mut out),
             Event::Tick => {}
         }
@@ -761,7 +750,7 @@ impl Scheduler {
             })
             .collect();
         for r in expired {
-            let text = format!("no progress or liveliness for {lease} ms");
+            let text = format!("no progress or checkpoint for {lease} ms");
             self.end_attempt(r, AttemptOutcome::Expired, text, now, out);
         }
     }

@@ -36,11 +36,6 @@ pub enum Event {
     RunFailed(RunFailed),
     /// An evaluation attempt scored its target (query: `Ack` or `Refusal`).
     EvalResult(EvalResult),
-    /// The attempt's liveliness token is present: renews its lease. The driver sends this when
-    /// the token appears and may repeat it while the token stays. No reply.
-    AttemptAlive(Attempt),
-    /// The attempt's liveliness token disappeared: the attempt is fenced at once. No reply.
-    AttemptGone(Attempt),
     /// The peer's own liveliness token disappeared: all its attempts are fenced and it must say
     /// hello again. No reply.
     PeerGone(Id),
@@ -145,7 +140,7 @@ pub enum AttemptOutcome {
     Finished,
     /// The peer reported a failure.
     Failed(FailureKind),
-    /// Its liveliness token or its peer disappeared.
+    /// Its peer disappeared (the peer's liveliness token is gone).
     Lost,
     /// Its lease ran out.
     Expired,

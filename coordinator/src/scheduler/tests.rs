@@ -7,26 +7,26 @@
 //! every script ends with the store's integrity check.
 //!
 //! Commands: `hello PEER trainer|evaluator [slots=N] [datasets=a,b]`, `ask PEER [as=ROLE]`,
-//! `progress W#N`, `alive W#N`, `gone W#N`, `ckpt W#N step=S`, `finish W#N step=S`,
-//! `fail W#N KIND`, `result W#N [scans=N] [classes=C] [target=T]`, `peer-gone PEER`, `tick`,
-//! `restart`, `counts`. A work `W` is `r<index>` (training) or `r<index>/t<target>`.
+//! `progress W#N`, `ckpt W#N step=S`, `finish W#N step=S`, `fail W#N KIND`,
+//! `result W#N [scans=N] [classes=C] [target=T]`, `peer-gone PEER`, `tick`, `restart`, `counts`.
+//! A work `W` is `r<index>` (training) or `r<index>/t<target>`.
 
 use std::collections::HashMap;
 use std::fmt::Write as _;
 
+use lidar::rng::SplitMix64;
 use protocol::run::RealDataset;
 use protocol::{
     Attempt, CheckpointRef, ConfusionMatrix, Device, EvalResult, Failure, FailureKind, Id, Message,
     PeerHello, Progress, RefusalKind, Role, RunFailed, RunFinished, Sha256, Work, WorkRequest,
 };
 use sha2::Digest as _;
-use trainer::data::rng::SplitMix64;
 use uuid::Uuid;
 
 use super::*;
-use crate::spec::{self, Run};
 use crate::store::Store;
 use crate::store::tests::TempDir;
+use spec::{self, Run};
 
 /// The sweep a script runs: smoke profile, synthetic or real domains, `seeds` runs.
 fn sweep_runs(source: &str, targets: &str, seeds: u64) -> Vec<Run> {
@@ -250,8 +250,6 @@ impl Harness {
                 lr: 0.01,
                 scans_per_s: 1.0,
             }),
-            "alive" => Event::AttemptAlive(self.attempt(args[0])),
-            "gone" => Event::AttemptGone(self.attempt(args[0])),
             "ckpt" | "finish" => {
                 let attempt = self.attempt(args[0]);
                 let run = self
@@ -647,7 +645,11 @@ fn random_schedule(seed: u64, runs: &[Run]) -> Vec<Action> {
                 }
                 None => Event::Tick,
             },
-            14 => pick(&mut rng).map_or(Event::Tick, |(a, _)| Event::AttemptGone(a)),
+            // Every peer falls silent past the lease: their attempts expire.
+            14 => {
+                now += h.config.lease_ms + 1;
+                Event::Tick
+            }
             15 => Event::PeerGone(peer_id(peer)),
             _ => Event::Tick,
         };

@@ -29,7 +29,7 @@ use crate::scheduler::{
     Action, AttemptOutcome, Record, RunStatus, Snapshot, StoredAttempt, StoredCheckpoint,
     StoredMetric, StoredRun,
 };
-use crate::spec::Run;
+use spec::Run;
 
 /// The store's file name inside a run folder.
 pub const FILE_NAME: &str = "sweep.db";

@@ -1,43 +1,27 @@
 //! Store tests on real files in a temporary folder: round trips, reopening, sweep checks, WAL
 //! concurrency, atomic steps and the integrity check.
 
-use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::path::Path;
 
 use protocol::{Attempt, CheckpointRef, ConfusionMatrix, FailureKind, Id, Sha256};
 use rusqlite::Connection;
 
 use super::*;
 use crate::scheduler::{Action, AttemptOutcome, Level, Record, RunStatus, StoredMetric};
-use crate::spec::{self, Run};
+use spec::{self, Run};
 
-/// A folder under the system's temp dir, removed on drop.
-pub(crate) struct TempDir(PathBuf);
+/// A folder under the system's temp dir, named after `tag`, removed on drop: a `tempfile`
+/// folder behind the `new(tag)` the scheduler and report tests call.
+pub(crate) struct TempDir(tempfile::TempDir);
 
 impl TempDir {
     pub(crate) fn new(tag: &str) -> TempDir {
-        static NEXT: AtomicU64 = AtomicU64::new(0);
-        let nanos = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map_or(0, |d| d.as_nanos());
-        let name = format!(
-            "coordinator-{tag}-{}-{}-{nanos}",
-            std::process::id(),
-            NEXT.fetch_add(1, Ordering::Relaxed)
-        );
-        let path = std::env::temp_dir().join(name);
-        std::fs::create_dir_all(&path).expect("temp dir");
-        TempDir(path)
+        let prefix = format!("coordinator-{tag}-");
+        TempDir(tempfile::Builder::new().prefix(&prefix).tempdir().expect("temp dir"))
     }
 
     pub(crate) fn path(&self) -> &Path {
-        &self.0
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
+        self.0.path()
     }
 }
 

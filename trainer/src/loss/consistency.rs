@@ -25,8 +25,8 @@ use burn::tensor::Tensor;
 use super::error::LossError;
 use super::host::{check_pairs, check_rows, index, l2_normalise, probabilities, zero};
 use super::matching::parent_rows;
-use crate::data::NUM_CLASSES;
-use crate::data::kernel_map::Coord;
+use lidar::NUM_CLASSES;
+use lidar::kernel_map::Coord;
 
 /// Whose confident voxels (and features) L_FC uses.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]

@@ -29,7 +29,7 @@ use burn::tensor::activation::log_softmax;
 
 use super::error::LossError;
 use super::host::{argmax, check_rows, column, index, matrix, probabilities, zero};
-use crate::data::NUM_CLASSES;
+use lidar::NUM_CLASSES;
 
 /// A point's identity across iterations: (scan key, point index in the scan).
 pub type PointKey = (u64, u32);
@@ -440,8 +440,8 @@ pub fn disc_loss(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::data::IGNORE;
     use burn::tensor::{Device, TensorData};
+    use lidar::IGNORE;
 
     fn value(t: &Tensor<1>) -> f64 {
         f64::from(t.clone().into_scalar::<f32>())

@@ -5,7 +5,7 @@ use burn::tensor::activation::softmax;
 use burn::tensor::{Device, Int, Tensor, TensorData};
 
 use super::error::LossError;
-use crate::data::{IGNORE, NUM_CLASSES};
+use lidar::{IGNORE, NUM_CLASSES};
 
 /// The logit column of a common label (`label − 1`), `None` for ignore and out-of-range labels.
 pub(crate) fn column(label: u8) -> Option<usize> {

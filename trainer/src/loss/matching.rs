@@ -10,7 +10,7 @@ use std::collections::HashMap;
 use std::ops::Range;
 
 use super::error::LossError;
-use crate::data::kernel_map::Coord;
+use lidar::kernel_map::Coord;
 
 /// The rows of item `item` in a sorted coordinate list (empty when absent).
 pub fn item_rows(coords: &[Coord], item: i32) -> Range<usize> {
@@ -260,7 +260,7 @@ fn insert(best: &mut Vec<Neighbour>, n: Neighbour, k: usize) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::data::rng::SplitMix64;
+    use lidar::rng::SplitMix64;
 
     #[test]
     fn item_rows_finds_each_items_run() {

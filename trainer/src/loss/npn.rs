@@ -29,7 +29,7 @@ use burn::tensor::activation::{log_softmax, softmax};
 
 use super::error::LossError;
 use super::host::{argmax, check_pairs, check_rows, column, matrix, probabilities, zero};
-use crate::data::NUM_CLASSES;
+use lidar::NUM_CLASSES;
 
 /// Which reading of NPN.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -226,8 +226,8 @@ pub fn npn_loss(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::data::IGNORE;
     use burn::tensor::{Device, TensorData};
+    use lidar::IGNORE;
 
     fn value(t: &Tensor<1>) -> f64 {
         f64::from(t.clone().into_scalar::<f32>())

@@ -14,8 +14,8 @@ use burn::tensor::{IndexingUpdateOp, Tensor};
 
 use super::error::LossError;
 use super::host::{check_rows, column, index, l2_normalise, matrix, zero};
-use crate::data::NUM_CLASSES;
-use crate::data::kernel_map::Coord;
+use lidar::NUM_CLASSES;
+use lidar::kernel_map::Coord;
 
 /// L_SCC over `items` items.
 ///
@@ -104,8 +104,8 @@ fn shared_entries(counts: &[u32], items: usize) -> (Vec<f32>, usize) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::data::IGNORE;
     use burn::tensor::Device;
+    use lidar::IGNORE;
 
     use crate::loss::host::{rows as feats, scalar as value};
 

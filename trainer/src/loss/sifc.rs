@@ -25,7 +25,7 @@ use burn::tensor::Tensor;
 use super::error::LossError;
 use super::host::{check_rows, index, l2_normalise, matrix, zero};
 use super::matching::{Knn, item_rows, k_nearest, match_rows, unmatched_rows, xyz};
-use crate::data::kernel_map::Coord;
+use lidar::kernel_map::Coord;
 
 /// The knobs of L_SIFC (DGLSS's released values by default).
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]

@@ -24,7 +24,7 @@ use burn::tensor::activation::log_softmax;
 use super::error::LossError;
 use super::host::{argmax, check_pairs, check_rows, column, index, l2_normalise, matrix};
 use super::host::{probabilities, zero};
-use crate::data::NUM_CLASSES;
+use lidar::NUM_CLASSES;
 
 /// The EM knobs.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -356,8 +356,8 @@ pub fn tcl_loss(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::data::IGNORE;
     use burn::tensor::{Device, TensorData};
+    use lidar::IGNORE;
 
     fn value(t: &Tensor<1>) -> f64 {
         f64::from(t.clone().into_scalar::<f32>())

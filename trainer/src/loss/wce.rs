@@ -9,7 +9,7 @@ use burn::tensor::activation::log_softmax;
 use burn::tensor::{Device, Int, Tensor, TensorData};
 
 use super::host::column;
-use crate::data::NUM_CLASSES;
+use lidar::NUM_CLASSES;
 
 /// Added to every frequency so that an absent class gets a large, finite weight.
 pub const FREQUENCY_FLOOR: f64 = 1e-3;
@@ -91,8 +91,8 @@ pub fn weighted_cross_entropy(
 mod tests {
     use super::*;
 
-    use crate::data::IGNORE;
     use crate::loss::host::scalar as value;
+    use lidar::IGNORE;
 
     #[test]
     fn weights_follow_inverse_frequency_and_only_ratios_matter() {

@@ -8,12 +8,12 @@
 //! holding any of them is left out: its content differs from the scan's voxel there. A sparse
 //! copy holds only own points, so every equal-coordinate pair of a copy is aligned.
 
-use crate::data::augment::Source;
-use crate::data::batch::VoxelBatch;
-use crate::data::kernel_map::Coord;
 use crate::loss::LossError;
 use crate::loss::disc::PointKey;
 use crate::loss::matching::{match_rows, parent_rows};
+use lidar::augment::Source;
+use lidar::batch::VoxelBatch;
+use lidar::kernel_map::Coord;
 
 /// Per voxel row of `b`: true when every point in it is its item's own point.
 pub fn own_voxels(b: &VoxelBatch) -> Vec<bool> {
@@ -99,7 +99,7 @@ pub fn point_keys(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::data::augment::Origin;
+    use lidar::augment::Origin;
 
     fn origin(source: Source, index: u32) -> Origin {
         Origin { source, index }

@@ -1,6 +1,6 @@
 //! Training recipes: which loss terms a run's method computes on a batch, with which weights.
 //!
-//! An [`Objective`] is built once per run from its plan and the training set's class counts; each
+//! An [`Objective`] is built once per run from its spec, batch plan and the training set's class counts; each
 //! step it turns the network's outputs on a [`Batch`] into named loss terms and their weighted
 //! total. Recipes with state of their own (DISC's thresholds) save it through
 //! [`Objective::state`] into checkpoints. [`recipe`] resolves a spec into a [`Recipe`] and holds
@@ -53,12 +53,11 @@
 //! its three parts' sum (`μ·nl + ν·ce + pen`).
 
 pub mod align;
+pub mod error;
 pub mod recipe;
 
 use burn::tensor::{Device, Tensor};
 
-use crate::data::NUM_CLASSES;
-use crate::data::batch::{Batch, VoxelBatch};
 use crate::loss::LossError;
 use crate::loss::consistency::{bottleneck_confidence, feature_consistency};
 use crate::loss::disc::{DiscState, disc_loss};
@@ -67,10 +66,14 @@ use crate::loss::scc::scc_loss;
 use crate::loss::sifc::{SifcConfig, sifc_loss};
 use crate::loss::tcl::tcl_loss;
 use crate::loss::wce::{ClassCounts, weighted_cross_entropy};
+use crate::model::Network;
 use crate::model::{MinkUNetOutput, NetMaps};
-use crate::sparse::SparseError;
-use crate::train::{Network, TrainError, TrainPlan};
+use lidar::NUM_CLASSES;
+use lidar::batch::BatchConfig;
+use lidar::batch::{Batch, VoxelBatch};
+use protocol::run::RunSpec;
 
+pub use error::MethodError;
 pub use recipe::{Baseline, ComponentProblem, Recipe, check_components, component_problems};
 
 /// The bottleneck level of MinkUNet (stride 16).
@@ -111,9 +114,9 @@ pub fn forward(
     net: &Network,
     batch: &VoxelBatch,
     device: &Device,
-) -> Result<(MinkUNetOutput, NetMaps), TrainError> {
+) -> Result<(MinkUNetOutput, NetMaps), MethodError> {
     let maps = batch.maps.as_ref().ok_or_else(|| {
-        TrainError::config("batch", "the loader was not asked to build kernel maps")
+        MethodError::config("batch", "the loader was not asked to build kernel maps")
     })?;
     let maps = NetMaps::new(maps, device);
     let input = maps.input(Tensor::ones([batch.coords.len(), 1], device))?;
@@ -121,14 +124,9 @@ pub fn forward(
     Ok((out, maps))
 }
 
-/// A loss term that rejected its inputs: the batch and the network disagree, which no config
-/// can cause, so it is reported as an internal error naming the term.
-fn loss_error(term: &'static str) -> impl Fn(LossError) -> TrainError {
-    move |e| match e {
-        LossError::Config { .. } => TrainError::config("loss", format!("{term}: {e}")),
-        LossError::Corrupt { .. } => TrainError::Checkpoint(format!("{term}: {e}")),
-        _ => TrainError::Sparse(SparseError::Coords { op: term, detail: e.to_string() }),
-    }
+/// Keeps a loss term's error as the cause of the recipe's, naming the term.
+fn loss_error(term: &'static str) -> impl Fn(LossError) -> MethodError {
+    move |source| MethodError::Loss { term, source }
 }
 
 /// One forward pass's outputs, split into the parts the terms use.
@@ -140,7 +138,7 @@ struct Pass {
 }
 
 impl Pass {
-    fn run(net: &Network, batch: &VoxelBatch, device: &Device) -> Result<Pass, TrainError> {
+    fn run(net: &Network, batch: &VoxelBatch, device: &Device) -> Result<Pass, MethodError> {
         let (out, maps) = forward(net, batch, device)?;
         Ok(Pass {
             logits: out.logits.into_feats(),
@@ -150,7 +148,7 @@ impl Pass {
         })
     }
 
-    fn coords(&self, level: usize) -> &[crate::data::kernel_map::Coord] {
+    fn coords(&self, level: usize) -> &[lidar::kernel_map::Coord] {
         &self.maps.coords[level]
     }
 }
@@ -165,18 +163,22 @@ struct SecondView {
 }
 
 impl Objective {
-    /// The objective of `plan`'s method; switch combinations the method cannot run are
-    /// [`TrainError::Config`] naming the field (see [`recipe`]).
-    pub fn new(plan: &TrainPlan, counts: &ClassCounts) -> Result<Objective, TrainError> {
-        let recipe = Recipe::new(&plan.spec)?;
-        if recipe.strong != plan.batch.polarmix.is_some() {
-            return Err(TrainError::config(
+    /// The objective of `spec`'s method on batches built by `batch`; switch combinations the
+    /// method cannot run are [`MethodError::Config`] naming the field (see [`recipe`]).
+    pub fn new(
+        spec: &RunSpec,
+        batch: &BatchConfig,
+        counts: &ClassCounts,
+    ) -> Result<Objective, MethodError> {
+        let recipe = Recipe::new(spec)?;
+        if recipe.strong != batch.polarmix.is_some() {
+            return Err(MethodError::config(
                 "components.polarmix",
                 "the batch plan and the recipe disagree on the PolarMix view",
             ));
         }
-        if plan.batch.sparsity.is_none() {
-            return Err(TrainError::config("batch", "every recipe needs the sparse copies"));
+        if batch.sparsity.is_none() {
+            return Err(MethodError::config("batch", "every recipe needs the sparse copies"));
         }
         let disc = matches!(recipe.baseline, Some(Baseline::Disc(_))).then(DiscState::new);
         Ok(Objective { class_weights: counts.weights(), recipe, disc })
@@ -187,17 +189,22 @@ impl Objective {
         &self.recipe
     }
 
+    /// The class weights of `wce`, from the training set's class counts.
+    pub fn class_weights(&self) -> &[f64; NUM_CLASSES] {
+        &self.class_weights
+    }
+
     /// The loss terms of one batch (DISC's thresholds move on by this batch).
     pub fn losses(
         &mut self,
         net: &Network,
         batch: &Batch,
         device: &Device,
-    ) -> Result<Terms, TrainError> {
+    ) -> Result<Terms, MethodError> {
         let b = batch.scans.len();
         let weak_b = &batch.weak;
         if weak_b.items() != 2 * b || batch.ids.len() != b {
-            return Err(TrainError::config(
+            return Err(MethodError::config(
                 "batch",
                 format!(
                     "{} weak items for {b} scans: the recipes need each scan's sparse copy",
@@ -208,7 +215,7 @@ impl Objective {
         let strong_b = match (self.recipe.strong, &batch.strong) {
             (true, Some(s)) if s.items() == b => Some(s),
             (true, _) => {
-                return Err(TrainError::config(
+                return Err(MethodError::config(
                     "components.polarmix",
                     "the recipe needs one PolarMix view per scan; the batch has none or too few",
                 ));
@@ -346,15 +353,15 @@ impl Objective {
     }
 
     /// Restores [`Objective::state`].
-    pub fn load_state(&mut self, bytes: &[u8]) -> Result<(), TrainError> {
+    pub fn load_state(&mut self, bytes: &[u8]) -> Result<(), MethodError> {
         match &mut self.disc {
             Some(state) => {
                 *state = DiscState::from_bytes(bytes)
-                    .map_err(|e| TrainError::Checkpoint(format!("method state of `disc`: {e}")))?;
+                    .map_err(|e| MethodError::State(format!("method state of `disc`: {e}")))?;
                 Ok(())
             }
             None if bytes.is_empty() => Ok(()),
-            None => Err(TrainError::Checkpoint(format!(
+            None => Err(MethodError::State(format!(
                 "method state of {} bytes for `{}`, a recipe without state",
                 bytes.len(),
                 self.recipe.method.name()
@@ -384,6 +391,3 @@ fn sparse_copy_view(weak: &Pass, batch: &VoxelBatch, b: usize) -> SecondView {
         pairs,
     }
 }
-
-#[cfg(test)]
-mod tests;

@@ -25,11 +25,11 @@
 
 use protocol::run::{Components, LossWeights, Method, PolarMixVariant, RunSpec};
 
+use super::MethodError;
 use crate::loss::consistency::{Branch, FcConfig};
 use crate::loss::disc::DiscConfig;
 use crate::loss::npn::NpnConfig;
 use crate::loss::tcl::TclConfig;
-use crate::train::TrainError;
 
 /// One broken switch rule: the spec field and what is wrong with it.
 #[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
@@ -149,21 +149,21 @@ pub struct Recipe {
 }
 
 /// Fails unless `v` is a finite weight `≥ 0`.
-fn weight(field: &'static str, v: f64) -> Result<f64, TrainError> {
+fn weight(field: &'static str, v: f64) -> Result<f64, MethodError> {
     if v.is_finite() && v >= 0.0 {
         Ok(v)
     } else {
-        Err(TrainError::config(field, format!("{v}: need a finite weight ≥ 0")))
+        Err(MethodError::config(field, format!("{v}: need a finite weight ≥ 0")))
     }
 }
 
 impl Recipe {
     /// The recipe of `spec`: its method, switches and loss weights; invalid switch combinations
     /// are config errors naming the field.
-    pub fn new(spec: &RunSpec) -> Result<Recipe, TrainError> {
+    pub fn new(spec: &RunSpec) -> Result<Recipe, MethodError> {
         let c = &spec.components;
         if let Some(p) = component_problems(spec.method, c).into_iter().next() {
-            return Err(TrainError::config(p.field, p.detail));
+            return Err(MethodError::config(p.field, p.detail));
         }
         let w: &LossWeights = &spec.loss;
         let mut r = Recipe {
@@ -176,7 +176,7 @@ impl Recipe {
             fc: None,
             baseline: None,
         };
-        let paper_npn = || -> Result<NpnConfig, TrainError> {
+        let paper_npn = || -> Result<NpnConfig, MethodError> {
             Ok(NpnConfig {
                 mu: weight("loss.nl", w.nl)?,
                 nu: weight("loss.pll", w.pll)?,
@@ -204,7 +204,7 @@ impl Recipe {
             if let Some(branch) = branch {
                 let t = w.fc_confidence;
                 if !(t.is_finite() && (0.0..1.0).contains(&t)) {
-                    return Err(TrainError::config(
+                    return Err(MethodError::config(
                         "loss.fc_confidence",
                         format!("{t}: need a probability in [0, 1)"),
                     ));

@@ -6,8 +6,8 @@ use std::sync::Arc;
 
 use burn::tensor::{Device, Tensor};
 
-use crate::data::kernel_map::{Coord, UNetMaps, unet_maps};
 use crate::sparse::{DeviceMap, SparseError, SparseTensor};
+use lidar::kernel_map::{Coord, UNetMaps, unet_maps};
 
 /// Number of stride-2 stages of MinkUNet (strides 1, 2, 4, 8, 16).
 pub const UNET_DEPTH: usize = 4;

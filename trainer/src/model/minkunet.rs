@@ -12,10 +12,10 @@ use burn::module::Module;
 use burn::tensor::Device;
 
 use super::maps::{NetMaps, UNET_DEPTH};
-use crate::data::rng::SplitMix64;
 use crate::sparse::{
     DeviceMap, SparseBatchNorm, SparseConv, SparseConvConfig, SparseError, SparseTensor,
 };
+use lidar::rng::SplitMix64;
 
 /// Random stream of parameter initialisation.
 const STREAM_INIT: u64 = 0x6d69_6e6b_756e_6574;
@@ -78,7 +78,7 @@ impl MinkUNetConfig {
             depth,
             width: 1.0,
             in_channels: 1,
-            num_classes: crate::data::NUM_CLASSES,
+            num_classes: lidar::NUM_CLASSES,
             seed: 0,
         }
     }
@@ -344,10 +344,10 @@ impl MinkUNet {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::data::kernel_map::Coord;
     use crate::sparse::testing::{random_coords, values};
     use burn::module::Module;
     use burn::tensor::{Int, Tensor, TensorData};
+    use lidar::kernel_map::Coord;
 
     /// A tiny two-item cloud: about 220 voxels in `[-6, 6)³`.
     fn cloud(seed: u64) -> Vec<Coord> {

@@ -7,8 +7,10 @@
 
 pub mod maps;
 pub mod minkunet;
+pub mod network;
 pub mod scc;
 
 pub use maps::NetMaps;
 pub use minkunet::{Depth, MinkUNet, MinkUNetConfig, MinkUNetOutput};
+pub use network::Network;
 pub use scc::{MetricLearner, MetricLearnerConfig};

@@ -7,9 +7,9 @@ use burn::nn::Linear;
 use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor};
 
-use crate::data::rng::SplitMix64;
 use crate::sparse::SparseError;
 use crate::sparse::init::{param, uniform};
+use lidar::rng::SplitMix64;
 
 /// Random stream of the metric learner's initialisation.
 const STREAM_INIT: u64 = 0x7363_635f_6d6c_6e72;

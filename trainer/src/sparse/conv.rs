@@ -21,8 +21,8 @@ use super::fused::SparseConvBackend;
 use super::init::{kaiming_normal_fan_out, param};
 use super::map::DeviceMap;
 use super::tensor::SparseTensor;
-use crate::data::kernel_map::Coord;
-use crate::data::rng::SplitMix64;
+use lidar::kernel_map::Coord;
+use lidar::rng::SplitMix64;
 
 /// The features of a sparse convolution: `out[o] = Σ_k Σ_{(i, o) ∈ pairs_k} feats[i] · W_k`.
 ///
@@ -286,12 +286,12 @@ impl SparseConv {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::data::kernel_map::{KernelMap, downsample, submanifold};
     use crate::sparse::testing::{
         Grid, assert_close, dense_conv, dense_down, dense_up, random_coords, random_values,
         tensor64, values,
     };
     use burn::tensor::Device;
+    use lidar::kernel_map::{KernelMap, downsample, submanifold};
 
     const CIN: usize = 3;
     const COUT: usize = 4;

@@ -4,7 +4,7 @@
 //!
 //! It is not for programming errors inside an operation: those are `expect("invariant: ...")`.
 
-use crate::data::DataError;
+use lidar::DataError;
 
 /// Everything that can go wrong combining sparse tensors, kernel maps and layers.
 #[derive(Debug, thiserror::Error)]

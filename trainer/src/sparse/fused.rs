@@ -309,10 +309,10 @@ impl<B: Backend + SparseConvBackend + SparseConvGrad, C: CheckpointStrategy> Spa
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::data::rng::SplitMix64;
     use crate::sparse::testing::max_rel;
     use burn::backend::flex::FlexTensor;
     use burn::tensor::TensorData;
+    use lidar::rng::SplitMix64;
 
     /// A random kernel map: per offset a random number of pairs, each offset's output rows
     /// unique; `ascending` lists pairs in ascending row order (the data layer's invariant, the

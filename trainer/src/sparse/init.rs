@@ -5,7 +5,7 @@
 use burn::module::Param;
 use burn::tensor::{Device, Shape, Tensor, TensorData};
 
-use crate::data::rng::SplitMix64;
+use lidar::rng::SplitMix64;
 
 /// `n` standard normal draws (Box–Muller, both outputs used).
 pub fn normal(rng: &mut SplitMix64, n: usize) -> Vec<f32> {

@@ -10,7 +10,7 @@
 
 use burn::tensor::{Device, Int, Tensor, TensorData};
 
-use crate::data::kernel_map::KernelMap;
+use lidar::kernel_map::KernelMap;
 
 /// The pairs of one kernel offset: a range of [`DeviceMap::inputs`] and [`DeviceMap::outputs`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

@@ -158,7 +158,7 @@ mod tests {
     /// Channel 0 = (1, 2, 3, 4, 5): mean 3, biased variance 2, unbiased 2.5.
     /// Channel 1 = (2, 2, 2, 2, 7): mean 3, biased variance 4, unbiased 5.
     fn input(device: &Device) -> SparseTensor {
-        let coords: Arc<[crate::data::kernel_map::Coord]> =
+        let coords: Arc<[lidar::kernel_map::Coord]> =
             (0..5).map(|i| [0, i, 0, 0]).collect::<Vec<_>>().into();
         let feats = Tensor::<2>::from_data(
             [[1.0f32, 2.0], [2.0, 2.0], [3.0, 2.0], [4.0, 2.0], [5.0, 7.0]],

@@ -311,11 +311,11 @@ impl<B: Backend + RowNormBackend + RowNormGrad, C: CheckpointStrategy> RowNormBa
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::data::rng::SplitMix64;
     use crate::sparse::testing::max_rel;
     use burn::backend::ops::ModuleOps;
     use burn::tensor::module::batch_norm_train;
     use burn::tensor::{Device, Tensor};
+    use lidar::rng::SplitMix64;
 
     fn randoms(rng: &mut SplitMix64, n: usize, lo: f64, hi: f64) -> Vec<f32> {
         (0..n).map(|_| rng.range_f64(lo, hi) as f32).collect()

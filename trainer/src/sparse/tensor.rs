@@ -10,7 +10,7 @@ use burn::tensor::Tensor;
 use burn::tensor::activation::relu;
 
 use super::error::SparseError;
-use crate::data::kernel_map::Coord;
+use lidar::kernel_map::Coord;
 
 /// Active voxels with one feature row each.
 #[derive(Clone, Debug)]

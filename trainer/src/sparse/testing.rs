@@ -3,8 +3,8 @@
 
 use burn::tensor::{DType, Device, Tensor, TensorData};
 
-use crate::data::kernel_map::{Coord, cube_offsets};
-use crate::data::rng::SplitMix64;
+use lidar::kernel_map::{Coord, cube_offsets};
+use lidar::rng::SplitMix64;
 
 /// A dense box `[batches] × [lo, hi)³` of `c`-channel cells, zero where inactive.
 pub struct Grid {

@@ -28,9 +28,9 @@ use protocol::run::RunSpec;
 use sha2::{Digest, Sha256};
 
 use super::error::TrainError;
-use super::network::Network;
 use super::plan::TrainPlan;
 use crate::loss::wce::ClassCounts;
+use crate::model::network::Network;
 
 /// The first eight bytes of every checkpoint file.
 pub const MAGIC: &[u8; 8] = b"DGNLCKPT";

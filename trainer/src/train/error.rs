@@ -1,7 +1,8 @@
 //! The one error type of training: what went wrong, and whether trying again can help.
 
-use crate::data::DataError;
+use crate::method::MethodError;
 use crate::sparse::SparseError;
+use lidar::DataError;
 
 /// Why a run could not train.
 #[derive(Debug, thiserror::Error)]
@@ -20,6 +21,9 @@ pub enum TrainError {
     /// A sparse operation rejected its input.
     #[error(transparent)]
     Sparse(#[from] SparseError),
+    /// The method's recipe could not be built, compute its loss or restore its state.
+    #[error(transparent)]
+    Method(#[from] MethodError),
     /// A loss or a gradient became NaN or infinite.
     #[error("diverged at step {step}: {term} = {value}")]
     Diverged {
@@ -48,6 +52,7 @@ impl TrainError {
             TrainError::Config { .. } => K::InvalidConfig,
             TrainError::Data(_) => K::Data,
             TrainError::Sparse(_) => K::Internal,
+            TrainError::Method(e) => e.failure_kind(),
             TrainError::Diverged { .. } => K::Diverged,
             TrainError::Checkpoint(_) => K::Checkpoint,
         }

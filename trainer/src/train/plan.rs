@@ -8,14 +8,14 @@ use protocol::run::{Arch, OptimizerKind, RunSpec};
 
 use super::error::TrainError;
 use super::lr::learning_rate;
-use super::source::dataset_of;
-use crate::data::augment::{BeamModel, Sparsity};
-use crate::data::batch::{BatchConfig, MapConfig};
-use crate::data::noise::{NoiseConfig, NoiseKind};
-use crate::data::polarmix::PolarMixVariant;
-use crate::data::voxel::{Volume, VoxelConfig};
-use crate::data::{Dataset, NUM_CLASSES};
 use crate::model::{Depth, MinkUNetConfig};
+use lidar::augment::{BeamModel, Sparsity};
+use lidar::batch::{BatchConfig, MapConfig};
+use lidar::noise::{NoiseConfig, NoiseKind};
+use lidar::polarmix::PolarMixVariant;
+use lidar::source::dataset_of;
+use lidar::voxel::{Volume, VoxelConfig};
+use lidar::{Dataset, NUM_CLASSES};
 
 /// Random stream of the batch order and augmentations, apart from the parameter init's.
 const STREAM_BATCHES: u64 = 0x6261_7463_6865_7321;

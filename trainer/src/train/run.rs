@@ -11,14 +11,14 @@ use burn::tensor::{Bytes, Device};
 
 use super::checkpoint::{Checkpoint, load_network, network_bytes};
 use super::error::TrainError;
-use super::network::Network;
 use super::plan::TrainPlan;
-use super::source::Source;
-use crate::data::batch::{Loader, LoaderConfig};
-use crate::data::noise::noisy_labels;
-use crate::data::voxel::voxelize;
 use crate::loss::wce::ClassCounts;
 use crate::method::Objective;
+use crate::model::network::Network;
+use lidar::batch::{Loader, LoaderConfig};
+use lidar::noise::noisy_labels;
+use lidar::source::Source;
+use lidar::voxel::voxelize;
 
 /// Scans whose voxel labels give the class frequencies: an evenly spaced sample of the training
 /// split, enough for stable ratios without a pass over 19k scans.
@@ -115,13 +115,13 @@ pub fn train(
             optim = optim
                 .from_bytes(Bytes::from_bytes_vec(ck.optimizer.clone()))
                 .map_err(|e| TrainError::Checkpoint(format!("optimizer record: {e}")))?;
-            let mut objective = Objective::new(plan, &ck.class_counts)?;
+            let mut objective = Objective::new(&plan.spec, &plan.batch, &ck.class_counts)?;
             objective.load_state(&ck.method)?;
             (net, ck.step, ck.class_counts.clone(), objective)
         }
         None => {
             let counts = class_counts(plan, &source)?;
-            let objective = Objective::new(plan, &counts)?;
+            let objective = Objective::new(&plan.spec, &plan.batch, &counts)?;
             (fresh, 0, counts, objective)
         }
     };

@@ -8,10 +8,10 @@ use burn::tensor::Device;
 use protocol::run::*;
 
 use super::checkpoint::{Checkpoint, network_bytes};
-use super::network::tensor_bits;
 use super::plan::TrainPlan;
 use super::run::{TrainEvent, TrainOutcome, train};
-use super::source::{Purpose, Source};
+use crate::model::network::tensor_bits;
+use lidar::source::{Purpose, Source};
 
 fn spec(steps: u64, every: u64) -> RunSpec {
     RunSpec {

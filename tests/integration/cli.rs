@@ -1,0 +1,219 @@
+//! The `sweep validate` and `sweep expand` commands as a user runs them: a real process, real
+//! files, exit codes and the exact text printed.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use integration::{sweep_binary, temp_dir, workspace_path};
+use protocol::run::RunSpec;
+use spec::run_id;
+
+fn sweeps(name: &str) -> String {
+    path_str(&workspace_path!("sweeps").join(name)).to_owned()
+}
+
+fn run(args: &[&str]) -> Output {
+    Command::new(sweep_binary()).args(args).output().expect("the sweep binary runs")
+}
+
+fn stdout(output: &Output) -> String {
+    String::from_utf8(output.stdout.clone()).expect("utf-8 stdout")
+}
+
+fn stderr(output: &Output) -> String {
+    String::from_utf8(output.stderr.clone()).expect("utf-8 stderr")
+}
+
+/// A file in a fresh folder of the system's temp dir, named after the test; the folder goes
+/// when the returned guard is dropped.
+fn temp_file(test: &str, text: &str) -> (tempfile::TempDir, PathBuf) {
+    let dir = temp_dir(&format!("cli-{test}")).expect("temp dir");
+    let path = dir.path().join("sweep.yaml");
+    std::fs::write(&path, text).expect("write temp file");
+    (dir, path)
+}
+
+fn path_str(path: &Path) -> &str {
+    path.to_str().expect("utf-8 path")
+}
+
+#[test]
+fn validate_a_good_file_prints_one_summary_line() {
+    for (file, summary) in [
+        (
+            "ablation.yaml",
+            "ok: sweep `ablation`, 8 runs (1 axis × 1 seed), profile small, source synthetic-kitti, 3 targets",
+        ),
+        (
+            "methods.yaml",
+            "ok: sweep `methods`, 12 runs (1 axis × 1 seed), profile small, source synthetic-kitti, 3 targets",
+        ),
+        (
+            "noise.yaml",
+            "ok: sweep `noise`, 6 runs (1 axis × 1 seed), profile small, source synthetic-kitti, 3 targets",
+        ),
+        (
+            "smoke.yaml",
+            "ok: sweep `smoke`, 3 runs (1 axis × 1 seed), profile smoke, source synthetic-kitti, 3 targets",
+        ),
+    ] {
+        let path = sweeps(file);
+        let output = run(&["validate", &path]);
+        assert!(output.status.success(), "{file}: {}", stderr(&output));
+        assert_eq!(stdout(&output), format!("{path}: {summary}\n"));
+        assert_eq!(stderr(&output), "");
+    }
+}
+
+#[test]
+fn validate_a_bad_file_prints_every_problem_with_its_position() {
+    let (_dir, path) = temp_file(
+        "bad",
+        "name: bad\nsource: synthetic-kitti\ntargets: [synthetic-kitti]\nbase:\n  noise.ratoi: 0.1\n  noise: {ratio: 1.5}\n",
+    );
+    let file = path_str(&path);
+    let output = run(&["validate", file]);
+    assert_eq!(output.status.code(), Some(1));
+    assert_eq!(
+        stdout(&output),
+        format!(
+            "{file}:5:3: base.noise.ratoi: unknown key `noise.ratoi` (did you mean `noise.ratio`?)\n\
+             {file}:6:18: base.noise.ratio: must be a number in [0, 1), found 1.5\n\
+             {file}: 2 problems\n"
+        )
+    );
+}
+
+#[test]
+fn validate_a_missing_file_says_which() {
+    let output = run(&["validate", "no/such/sweep.yaml"]);
+    assert_eq!(output.status.code(), Some(1));
+    let err = stderr(&output);
+    assert!(err.starts_with("error: cannot read sweep file no/such/sweep.yaml: "), "{err}");
+}
+
+#[test]
+fn validate_keys_prints_the_key_table() {
+    let output = run(&["validate", "--keys"]);
+    assert!(output.status.success());
+    let text = stdout(&output);
+    assert_eq!(text.lines().count(), 29, "{text}");
+    assert!(
+        text.lines().any(|l| l.starts_with("noise.ratio ") && l.contains("number in [0, 1)")),
+        "{text}"
+    );
+}
+
+#[test]
+fn expand_prints_an_aligned_table_and_the_total() {
+    let output = run(&["expand", &sweeps("ablation.yaml")]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    let text = stdout(&output);
+    let lines: Vec<&str> = text.lines().collect();
+    assert_eq!(lines.len(), 10, "{text}");
+    assert_eq!(lines[9], "total: 8 runs");
+    let header = lines[0];
+    let columns = ["id", "label", "method", "noise", "polarmix", "npn", "branch", "seed"];
+    let starts: Vec<usize> =
+        columns.iter().map(|c| header.find(&format!("  {c}")).unwrap() + 2).collect();
+    assert_eq!(
+        lines[1].split("  ").filter(|c| !c.is_empty()).map(str::trim).collect::<Vec<_>>()[2..],
+        ["10% DGLSS", "dglss", "symmetric 0.1", "false", "false", "none", "0"]
+    );
+    for row in &lines[1..9] {
+        // Every cell starts under its header, after two spaces of padding.
+        for &start in &starts {
+            assert_ne!(row.as_bytes()[start], b' ', "{row}");
+            assert_eq!(&row[start - 2..start], "  ", "{row}");
+        }
+        let id = &row[starts[0]..starts[0] + 8];
+        assert!(id.chars().all(|c| c.is_ascii_hexdigit()), "{row}");
+    }
+    assert!(lines[8].contains("10% DuNe") && lines[8].contains("strong"), "{}", lines[8]);
+}
+
+#[derive(serde::Deserialize)]
+struct JsonRun {
+    index: u64,
+    id: String,
+    label: String,
+    spec: RunSpec,
+}
+
+#[test]
+fn expand_json_has_full_ids_that_match_the_specs() {
+    let output = run(&["expand", "--format", "json", &sweeps("ablation.yaml")]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    let runs: Vec<JsonRun> = serde_json::from_str(&stdout(&output)).expect("valid JSON");
+    assert_eq!(runs.len(), 8);
+    for (i, run) in runs.iter().enumerate() {
+        assert_eq!(run.index, i as u64);
+        assert_eq!(run.id, run_id(&run.spec).to_string());
+        assert_eq!(run.id.len(), 36);
+    }
+    assert_eq!(runs[0].label, "10% DGLSS");
+    let table = stdout(&run(&["expand", &sweeps("ablation.yaml")]));
+    assert!(
+        table.lines().nth(1).unwrap().contains(&run_id(&runs[0].spec).simple().to_string()[..8])
+    );
+}
+
+#[test]
+fn expand_tsv_has_every_key() {
+    let output = run(&["expand", "--format", "tsv", &sweeps("methods.yaml")]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    let text = stdout(&output);
+    let rows: Vec<Vec<&str>> = text.lines().map(|l| l.split('\t').collect()).collect();
+    assert_eq!(rows.len(), 13);
+    assert_eq!(rows[0][..7], ["index", "id", "label", "profile", "source", "targets", "method"]);
+    assert_eq!(rows[0].len(), 6 + 28 + 1);
+    assert!(rows.iter().all(|r| r.len() == rows[0].len()));
+    let column = |name: &str| rows[0].iter().position(|c| *c == name).unwrap();
+    let last = &rows[12];
+    assert_eq!(last[column("method")], "dune");
+    assert_eq!(last[column("noise.ratio")], "0.5");
+    assert_eq!(last[column("branch")], "weak");
+    assert_eq!(last[column("targets")], "synthetic-kitti,synthetic-nuscenes,synthetic-poss");
+    assert_eq!(last[1].len(), 36);
+}
+
+#[test]
+fn expand_notes_duplicates_and_refuses_bad_files() {
+    let (_dir, path) = temp_file(
+        "dup",
+        "name: dup\nsource: synthetic-kitti\ntargets: [synthetic-kitti]\naxes:\n  - product: {steps: [5, 5, 6]}\n",
+    );
+    let file = path_str(&path);
+    let output = run(&["expand", file]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    assert_eq!(stdout(&output).lines().last(), Some("total: 2 runs (1 duplicate left out)"));
+    assert_eq!(
+        stderr(&output),
+        format!("{file}:5:26: note: run 1 is the same run as run 0; it is left out\n")
+    );
+
+    let (_bad_dir, bad) = temp_file(
+        "bad-expand",
+        "name: x\nsource: synthetic-kitti\ntargets: [synthetic-kitti]\nbase: {method: dune}\n",
+    );
+    let file = path_str(&bad);
+    let output = run(&["expand", file]);
+    assert_eq!(output.status.code(), Some(1));
+    assert_eq!(stdout(&output), "");
+    assert_eq!(
+        stderr(&output),
+        format!(
+            "{file}:4:16: base.method: run 0: method `dune` needs a branch, strong or weak; none is set\n{file}: 1 problem\n"
+        )
+    );
+}
+
+#[test]
+fn help_texts_explain_the_commands() {
+    let help = stdout(&run(&["expand", "--help"]));
+    assert!(help.contains("--format"), "{help}");
+    assert!(help.contains("json"), "{help}");
+    let help = stdout(&run(&["validate", "--help"]));
+    assert!(help.contains("FILE:LINE:COL"), "{help}");
+    assert!(help.contains("--keys"), "{help}");
+}
