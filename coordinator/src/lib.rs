@@ -8,3 +8,4 @@ pub mod report;
 pub mod scheduler;
 pub mod serve;
 pub mod store;
+pub mod tensorboard;

@@ -20,6 +20,7 @@ use tokio::sync::{mpsc, watch};
 use crate::artifacts::{self, ArtifactStore, StoreConfig, StoredCheckpoint};
 use crate::scheduler::{self, Action, Counts, Event, Level, Record, Scheduler};
 use crate::store::{CurvePoint, Store};
+use crate::tensorboard::Mirror;
 use spec::Run;
 
 /// Training-curve points buffered before one write (besides the write at every tick).
@@ -104,6 +105,8 @@ struct Core {
     curves: Vec<CurvePoint>,
     /// The software each peer's hello named, recorded with every attempt it starts.
     software: std::collections::HashMap<Id, String>,
+    /// The sweep's TensorBoard files, appended to as results are stored.
+    tensorboard: Mirror,
 }
 
 impl Core {
@@ -161,6 +164,8 @@ impl Core {
     fn flush_curves(&mut self) -> Result<(), ServeError> {
         let points = std::mem::take(&mut self.curves);
         self.store.record_curves(&points)?;
+        self.tensorboard.curves(&points);
+        self.tensorboard.flush();
         Ok(())
     }
 
@@ -182,6 +187,9 @@ impl Core {
         self.store.apply(now, &actions)?;
         let mut reply = None;
         for action in actions {
+            if let Action::Persist(record) = &action {
+                self.tensorboard.record(record);
+            }
             match action {
                 Action::Reply(m) => reply = Some(m),
                 Action::Persist(Record::AttemptStarted { attempt, peer, .. }) => {
@@ -295,6 +303,8 @@ pub async fn serve(
     let mut store = Store::open(&opts.run_dir)?;
     let registered = store.register(sweep, &runs)?;
     let snapshot = store.load()?;
+    let mut tensorboard = Mirror::new(&opts.run_dir, &runs);
+    tensorboard.rewrite(&snapshot, &store.curves()?, &store.validation()?);
     let total = runs.len();
     let known = resumable_checkpoints(&snapshot);
     let kept_at_start = kept_checkpoints(&snapshot);
@@ -312,6 +322,7 @@ pub async fn serve(
         done: false,
         curves: Vec::new(),
         software: std::collections::HashMap::new(),
+        tensorboard,
     };
     // Restoring may itself produce records (abandoned attempts); a first tick persists them.
     core.tick()?;

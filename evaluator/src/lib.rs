@@ -15,6 +15,7 @@ pub mod export;
 pub mod figure;
 pub mod infer;
 pub mod peer;
+pub mod predictions;
 pub mod score;
 pub mod validate;
 

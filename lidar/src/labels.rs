@@ -43,6 +43,24 @@ impl Dataset {
         }
     }
 
+    /// The raw id written for a predicted common label: the dataset's own id of that class (the
+    /// first of several, e.g. SemanticKITTI's `car` 10 rather than `moving-car` 252), so that its
+    /// devkit reads the file. [`Dataset::to_common`] maps it back to `common`, except where the
+    /// dataset has no such class: SemanticPOSS has no motorcycle, truck, other-vehicle or
+    /// sidewalk (written 0, unlabelled) and one `plants` id for terrain and vegetation (which its
+    /// scoring rule merges anyway). nuScenes' other-vehicle is written as `vehicle.bus.rigid` (16).
+    pub fn raw_of(self, common: u8) -> u32 {
+        const KITTI: [u32; 11] = [0, 10, 11, 15, 18, 20, 30, 40, 48, 72, 70];
+        const NUSCENES: [u32; 11] = [0, 17, 14, 21, 23, 16, 2, 24, 26, 27, 30];
+        const POSS: [u32; 11] = [0, 7, 21, 0, 0, 0, 4, 22, 0, 9, 9];
+        let table = match self {
+            Dataset::SemanticKitti => &KITTI,
+            Dataset::NuScenes => &NUSCENES,
+            Dataset::SemanticPoss => &POSS,
+        };
+        table.get(usize::from(common)).copied().unwrap_or(0)
+    }
+
     /// The one-letter name the paper uses: K, N or P.
     pub fn letter(self) -> &'static str {
         match self {
@@ -102,6 +120,28 @@ pub fn poss_to_common(raw: u32) -> u8 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn raw_ids_written_for_predictions_map_back_to_their_class() {
+        for dataset in [Dataset::SemanticKitti, Dataset::NuScenes, Dataset::SemanticPoss] {
+            assert_eq!(dataset.raw_of(IGNORE), 0);
+            assert_eq!(dataset.raw_of(11), 0, "past the classes");
+            for class in 1..=NUM_CLASSES as u8 {
+                let back = dataset.to_common(dataset.raw_of(class));
+                let want = match (dataset, class) {
+                    (Dataset::SemanticPoss, 3 | 4 | 5 | 8) => IGNORE,
+                    (Dataset::SemanticPoss, 10) => 9,
+                    _ => class,
+                };
+                assert_eq!(back, want, "{dataset:?} class {class}");
+            }
+        }
+        // The devkits' own ids of a few classes, from datasets.md.
+        assert_eq!(Dataset::SemanticKitti.raw_of(1), 10);
+        assert_eq!(Dataset::SemanticKitti.raw_of(10), 70);
+        assert_eq!(Dataset::NuScenes.raw_of(7), 24);
+        assert_eq!(Dataset::SemanticPoss.raw_of(6), 4);
+    }
 
     /// The tables of datasets.md, written out as (raw, common) pairs; every id not listed maps to 0.
     fn check(dataset: Dataset, table: &[(u32, u8)], max_raw: u32) {

@@ -27,6 +27,11 @@ pub trait DatasetReader {
     fn id(&self, index: usize) -> Result<ScanId>;
     /// Reads (or generates) scan `index`.
     fn read(&self, index: usize) -> Result<Scan>;
+    /// The label file of scan `index` on disk; `None` for generated scans. Its name carries what
+    /// the id does not (a nuScenes sample_data token), for files written beside it.
+    fn label_file(&self, _index: usize) -> Option<PathBuf> {
+        None
+    }
 }
 
 /// Where a nuScenes split's scene list and tables come from. The defaults look under the data
@@ -278,6 +283,10 @@ impl DatasetReader for Split {
             Dataset::NuScenes => nuscenes::read_pair(e.id.clone(), &e.points, &e.labels),
             d => kitti::read_pair(d, e.id.clone(), &e.points, &e.labels),
         }
+    }
+
+    fn label_file(&self, index: usize) -> Option<PathBuf> {
+        self.entries.get(index).map(|e| e.labels.clone())
     }
 }
 

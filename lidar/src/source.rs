@@ -88,8 +88,18 @@ impl Source {
         scans: u32,
         data_root: Option<&Path>,
     ) -> Result<Source, DataError> {
+        Source::open_split(domain, split_name(dataset_of(domain), purpose), scans, data_root)
+    }
+
+    /// Opens split `split` of `domain` (`train`, `val`, `target`, or a real dataset's own split
+    /// name) with at most `scans` scans, as [`Source::open`] does.
+    pub fn open_split(
+        domain: &Domain,
+        split: &str,
+        scans: u32,
+        data_root: Option<&Path>,
+    ) -> Result<Source, DataError> {
         let dataset = dataset_of(domain);
-        let split = split_name(dataset, purpose);
         let (inner, name): (Box<dyn DatasetReader + Send + Sync>, String) = match domain {
             Domain::Synthetic(d) => {
                 let domain = synth::Domain::from_name(d.name())?;
@@ -150,6 +160,11 @@ impl Source {
     /// Reads scan `index`.
     pub fn read(&self, index: usize) -> Result<Scan, DataError> {
         self.inner.read(self.position(index)?)
+    }
+
+    /// The label file of scan `index` on disk, for a real dataset.
+    pub fn label_file(&self, index: usize) -> Option<PathBuf> {
+        self.inner.label_file(*self.keep.get(index)?)
     }
 }
 

@@ -58,6 +58,7 @@ mod expand;
 pub mod id;
 mod parse;
 pub mod schema;
+pub mod select;
 mod sets;
 #[cfg(test)]
 mod sets_tests;

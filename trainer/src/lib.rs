@@ -10,6 +10,7 @@
 
 pub mod alloc;
 pub mod device;
+pub mod export;
 pub mod loss;
 pub mod method;
 pub mod model;

@@ -7,6 +7,7 @@ use clap::{CommandFactory, Parser, Subcommand};
 
 mod data_cmds;
 pub mod exit;
+mod model_cmds;
 mod report_cmds;
 mod run_cmds;
 mod spec_cmds;
@@ -51,6 +52,11 @@ enum Command {
     Report(report_cmds::ReportArgs),
     /// A sweep's runs, scores, training curves and validation scores as CSV or JSON Lines files.
     Export(report_cmds::ExportArgs),
+    /// Work with a run's checkpoints: export its network as SafeTensors.
+    #[command(subcommand)]
+    Checkpoint(model_cmds::CheckpointCommand),
+    /// Predict a dataset's labels with a trained network, in the dataset's own label files.
+    Predict(model_cmds::PredictArgs),
     /// Print a shell completion script, e.g. `sweep completions bash > ~/.local/share/bash-completion/completions/sweep`.
     Completions {
         /// The shell.
@@ -116,6 +122,8 @@ pub fn main() -> ExitCode {
                 Command::Status(args) => run_cmds::status(args),
                 Command::Report(args) => report_cmds::report(&args, verbose),
                 Command::Export(args) => report_cmds::export(&args, verbose),
+                Command::Checkpoint(command) => model_cmds::checkpoint(command, verbose),
+                Command::Predict(args) => model_cmds::predict(&args, verbose),
                 Command::Completions { shell } => completions(shell),
                 Command::Run(_) | Command::Peer(_) => unreachable!("handled above"),
             }

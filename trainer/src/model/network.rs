@@ -30,13 +30,12 @@ impl Network {
     }
 }
 
-/// Every float tensor of a module (parameters and batch-norm running statistics) as
-/// `(path, f32 bit patterns)`, in the module's field order: what "identical weights" means, since
-/// burn's parameter ids are random per process and take no part in the arithmetic.
-pub fn tensor_bits<M: Module>(module: &M) -> Vec<(String, Vec<u32>)> {
+/// Every float tensor of a module (parameters and batch-norm running statistics) with its path,
+/// in the module's field order.
+pub fn float_tensors<M: Module>(module: &M) -> Vec<(String, burn::tensor::TensorData)> {
     struct Collect {
         path: Vec<String>,
-        out: Vec<(String, Vec<u32>)>,
+        out: Vec<(String, burn::tensor::TensorData)>,
     }
     impl burn::module::ModuleVisitor for Collect {
         fn enter_module(&mut self, name: &str, _container_type: &str) {
@@ -49,12 +48,24 @@ pub fn tensor_bits<M: Module>(module: &M) -> Vec<(String, Vec<u32>)> {
             &mut self,
             param: &burn::module::Param<burn::tensor::Tensor<D>>,
         ) {
-            let data = param.val().into_data().convert::<f32>();
-            let bits = data.as_slice::<f32>().map(|v| v.iter().map(|x| x.to_bits()).collect());
-            self.out.push((self.path.join("."), bits.unwrap_or_default()));
+            self.out.push((self.path.join("."), param.val().into_data()));
         }
     }
     let mut c = Collect { path: Vec::new(), out: Vec::new() };
     module.visit(&mut c);
     c.out
+}
+
+/// Every float tensor of a module as `(path, f32 bit patterns)`, in the module's field order:
+/// what "identical weights" means, since burn's parameter ids are random per process and take
+/// no part in the arithmetic.
+pub fn tensor_bits<M: Module>(module: &M) -> Vec<(String, Vec<u32>)> {
+    float_tensors(module)
+        .into_iter()
+        .map(|(path, data)| {
+            let data = data.convert::<f32>();
+            let bits = data.as_slice::<f32>().map(|v| v.iter().map(|x| x.to_bits()).collect());
+            (path, bits.unwrap_or_default())
+        })
+        .collect()
 }

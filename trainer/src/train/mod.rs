@@ -26,4 +26,4 @@ pub use run::{StepReport, TrainEvent, TrainOutcome, Validator, train};
 #[cfg(test)]
 mod recipe_tests;
 #[cfg(test)]
-mod tests;
+pub(crate) mod tests;

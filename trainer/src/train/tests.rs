@@ -13,7 +13,7 @@ use super::run::{TrainEvent, TrainOutcome, Validator, train};
 use crate::model::network::tensor_bits;
 use lidar::source::{Purpose, Source};
 
-fn spec(steps: u64, every: u64) -> RunSpec {
+pub(crate) fn spec(steps: u64, every: u64) -> RunSpec {
     RunSpec {
         profile: Profile::Smoke,
         source: Domain::Synthetic(SyntheticDomain::Kitti),
