@@ -82,6 +82,48 @@ impl TrainedBy {
     }
 }
 
+/// Which finished runs `sweep run --rerun` trains again.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Rerun {
+    /// Trained by other code than this build (or by a build that did not record its code).
+    Stale,
+    /// Given up on.
+    Failed,
+    /// Every run with a result.
+    All,
+}
+
+impl Rerun {
+    /// The name on the command line and in the store's history.
+    #[must_use]
+    pub const fn name(self) -> &'static str {
+        match self {
+            Rerun::Stale => "stale",
+            Rerun::Failed => "failed",
+            Rerun::All => "all",
+        }
+    }
+}
+
+/// A run as [`to_rerun`] sees it: its id, stored status and its training attempt's software.
+pub type RunResult<'a> = (crate::scheduler::RunStatus, Option<&'a str>);
+
+/// Whether a run in this state is to be trained again under `rerun` (`None`: it was named by
+/// `--only`, so any result of it is). Runs with no result (pending) or whose training a
+/// restarted coordinator resumes (training) never are.
+#[must_use]
+pub fn to_rerun(run: RunResult<'_>, rerun: Option<Rerun>, current: &str) -> bool {
+    use crate::scheduler::RunStatus::{Done, Evaluating, Failed, Pending, Trained, Training};
+    let (status, software) = run;
+    match (rerun, status) {
+        (_, Pending | Training) => false,
+        (None | Some(Rerun::All), _) => true,
+        (Some(Rerun::Failed), s) => s == Failed,
+        (Some(Rerun::Stale), Trained | Evaluating | Done) => software.map(code_of) != Some(current),
+        (Some(Rerun::Stale), Failed) => false,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -120,5 +162,28 @@ mod tests {
              than this build (sweep 0.1.0 (git aaaaaaaaaaaa)); their scores are shown as they were."
         );
         assert_eq!(TrainedBy::count(&Vec::new(), mine).note(), None);
+    }
+
+    #[test]
+    fn rerun_picks_runs_by_state_and_code() {
+        use crate::scheduler::RunStatus::{Done, Evaluating, Failed, Pending, Trained, Training};
+        let now = "sweep 0.1.0 (git aaaaaaaaaaaa)";
+        let this = Some("sweep 0.1.0 (git aaaaaaaaaaaa) cpu@host");
+        let other = Some("sweep 0.1.0 (git bbbbbbbbbbbb) cpu@host");
+        let stale = Some(Rerun::Stale);
+        assert!(!to_rerun((Done, this), stale, now));
+        assert!(to_rerun((Done, other), stale, now));
+        assert!(to_rerun((Evaluating, other), stale, now));
+        assert!(to_rerun((Trained, None), stale, now), "no recorded code is not this build's");
+        assert!(!to_rerun((Failed, other), stale, now), "a failed run has no result to be stale");
+        assert!(to_rerun((Failed, this), Some(Rerun::Failed), now));
+        assert!(!to_rerun((Done, other), Some(Rerun::Failed), now));
+        assert!(to_rerun((Done, this), Some(Rerun::All), now));
+        assert!(to_rerun((Failed, this), None, now), "--only alone: any result");
+        for status in [Pending, Training] {
+            for rerun in [None, Some(Rerun::All), stale, Some(Rerun::Failed)] {
+                assert!(!to_rerun((status, other), rerun, now), "{status:?} {rerun:?}");
+            }
+        }
     }
 }

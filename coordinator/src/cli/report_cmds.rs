@@ -115,8 +115,9 @@ pub fn export(args: &ExportArgs, verbose: Verbosity) -> Result<ExitCode> {
     use anyhow::Context as _;
     let sweep = report::load_sweep(&args.dir, args.sweep.as_deref())?;
     let store = coordinator::store::Store::open(&args.dir)?;
+    let (snapshot, history) = (store.load()?, store.history()?);
     let tables =
-        report::export::tables(&sweep, &store.load()?, &store.curves()?, &store.validation()?);
+        report::export::tables(&sweep, &snapshot, &store.curves()?, &store.validation()?, &history);
     let out = args.out.clone().unwrap_or_else(|| args.dir.join("export"));
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
     let (extension, text): (&str, fn(&report::export::Tables, &str) -> String) = match args.format {
@@ -133,11 +134,12 @@ pub fn export(args: &ExportArgs, verbose: Verbosity) -> Result<ExitCode> {
     }
     if verbose > Verbosity::Quiet {
         eprintln!(
-            "export: {} runs, {} scores, {} curve points, {} validation scores under {}",
+            "export: {} runs, {} scores, {} curve points, {} validation scores, {} history rows under {}",
             tables.runs.len(),
             tables.scores.len(),
             tables.curves.len(),
             tables.validation.len(),
+            tables.history.len(),
             out.display()
         );
     }

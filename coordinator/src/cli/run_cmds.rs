@@ -78,12 +78,31 @@ pub struct RunArgs {
     /// Failed attempts after which a run is given up.
     #[arg(long, default_value_t = 3)]
     max_failures: u32,
+    /// Train finished runs again, keeping their old results in the store's history: `stale`
+    /// (trained by other code than this build), `failed`, or `all`. With --only, of those runs.
+    #[arg(long, value_enum, value_name = "WHICH")]
+    rerun: Option<RerunArg>,
+    /// Train these runs again (repeatable): an id, id prefix or label (every seed of it). Their
+    /// old results go to the store's history; other runs carry on as they are.
+    #[arg(long, value_name = "RUN")]
+    only: Vec<String>,
     /// Seconds between the plain progress lines written when stderr is not a terminal (a Slurm
     /// or `kubectl logs` file) and to the log file.
     #[arg(long, value_name = "SECS", default_value_t = 30)]
     progress_every: u64,
     #[command(flatten)]
     bus: BusArgs,
+}
+
+/// `--rerun`'s values.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum RerunArg {
+    /// Finished runs trained by other code than this build.
+    Stale,
+    /// Runs that were given up on.
+    Failed,
+    /// Every run with a result.
+    All,
 }
 
 /// A peer's role.
@@ -300,6 +319,58 @@ fn local_datasets(
 }
 
 /// `sweep run FILE`.
+/// `--rerun` and `--only`: the chosen runs' results move to the store's history and the runs
+/// become pending, before the coordinator restores from the store.
+fn rerun_chosen(
+    store: &mut Store,
+    runs: &[spec::Run],
+    rerun: Option<RerunArg>,
+    only: &[String],
+    verbose: Verbosity,
+) -> Result<()> {
+    use coordinator::provenance::{Rerun, to_rerun};
+    if rerun.is_none() && only.is_empty() {
+        return Ok(());
+    }
+    let rerun = rerun.map(|r| match r {
+        RerunArg::Stale => Rerun::Stale,
+        RerunArg::Failed => Rerun::Failed,
+        RerunArg::All => Rerun::All,
+    });
+    let mut named: Option<std::collections::HashSet<Id>> = None;
+    for selector in only {
+        let picked =
+            spec::select::select(runs, selector).map_err(|e| invalid(format!("--only {e}")))?;
+        named.get_or_insert_default().extend(picked.iter().map(|r| Id::from(r.id)));
+    }
+    let snapshot = store.load()?;
+    let software = store.training_software()?;
+    let current = coordinator::provenance::code();
+    let chosen: Vec<Id> = snapshot
+        .runs
+        .iter()
+        .filter(|r| named.as_ref().is_none_or(|n| n.contains(&r.id)))
+        .filter(|r| {
+            let code = software.get(&r.id).map(String::as_str);
+            to_rerun((r.status, code), rerun, &current)
+        })
+        .map(|r| r.id)
+        .collect();
+    let reason = rerun.map_or("only", Rerun::name);
+    let archived = if chosen.is_empty() { 0 } else { store.rerun(&chosen, reason)? };
+    if verbose > Verbosity::Quiet {
+        let which = rerun.map_or(String::new(), |r| format!(" {}", r.name()));
+        let scope =
+            if only.is_empty() { String::new() } else { " of those named by --only".into() };
+        eprintln!(
+            "rerun: {} run(s){which}{scope} to train again; {archived} old result(s) kept in the \
+             store's history",
+            chosen.len()
+        );
+    }
+    Ok(())
+}
+
 pub fn run(args: RunArgs, verbose: Verbosity) -> Result<ExitCode> {
     // The same diagnostics as `sweep validate`, on stderr.
     let loaded = super::spec_cmds::load_with_text(&args.file, &args.sets, &mut std::io::stderr())?;
@@ -342,6 +413,7 @@ pub fn run(args: RunArgs, verbose: Verbosity) -> Result<ExitCode> {
         sets: args.sets.clone(),
     };
     store.record_sweep_file(sweep.name(), &recorded)?;
+    rerun_chosen(&mut store, &runs, args.rerun, &args.only, verbose)?;
     let software = store.training_software()?;
     drop(store);
     let trained = coordinator::provenance::TrainedBy::count(
@@ -351,8 +423,8 @@ pub fn run(args: RunArgs, verbose: Verbosity) -> Result<ExitCode> {
     if trained.stale > 0 && verbose > Verbosity::Quiet {
         eprintln!(
             "note: {} finished run(s) here were trained by other code than this build ({}): \
-             they count as done and their scores are reported as they were; to train the \
-             sweep again with this build, give it another run directory (--set name=NEW)",
+             they count as done and their scores are reported as they were; `--rerun stale` \
+             trains them again with this build (their old results stay in the store's history)",
             trained.stale, trained.current
         );
     }
@@ -724,7 +796,12 @@ pub fn status(args: StatusArgs) -> Result<ExitCode> {
         store.training_software()?.values(),
         &coordinator::provenance::code(),
     );
-    let summary = StatusSummary::of(&dir, &snapshot, trained, &events);
+    let mut summary = StatusSummary::of(&dir, &snapshot, trained, &events);
+    let history = store.history()?;
+    summary.history = History {
+        results: history.len(),
+        runs: history.iter().map(|h| h.run).collect::<std::collections::HashSet<_>>().len(),
+    };
     let mut out = std::io::stdout().lock();
     match args.format {
         StatusFormat::Json => {
@@ -756,7 +833,17 @@ struct StatusSummary {
     metrics: usize,
     /// The code that trained the runs, and how many are stale (trained by other code).
     trained_by: coordinator::provenance::TrainedBy,
+    /// Results of runs trained again (`sweep run --rerun` / `--only`), kept in the store.
+    history: History,
     events: Vec<StatusEvent>,
+}
+
+#[derive(serde::Serialize, Default)]
+struct History {
+    /// History rows: one per old score (or per old run without one).
+    results: usize,
+    /// Runs they belong to.
+    runs: usize,
 }
 
 #[derive(serde::Serialize)]
@@ -788,6 +875,7 @@ impl StatusSummary {
             checkpoints: snapshot.checkpoints.len(),
             metrics: snapshot.metrics.len(),
             trained_by,
+            history: History::default(),
             events: events
                 .iter()
                 .map(|e| StatusEvent {
@@ -814,6 +902,13 @@ impl StatusSummary {
         for (code, n) in &self.trained_by.by_code {
             let mark = if *code == self.trained_by.current { "" } else { " (stale)" };
             writeln!(out, "  trained by {code}: {n}{mark}")?;
+        }
+        if self.history.results > 0 {
+            writeln!(
+                out,
+                "history: {} old result(s) of {} run(s) trained again (sweep export: history)",
+                self.history.results, self.history.runs
+            )?;
         }
         for e in &self.events {
             let at = e.at.as_deref().unwrap_or("-");

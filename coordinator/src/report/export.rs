@@ -22,7 +22,7 @@ use spec::{Run, Sweep};
 use super::model::rule_of;
 use super::render::csv_field;
 use crate::scheduler::{RunStatus, Snapshot};
-use crate::store::CurvePoint;
+use crate::store::{CurvePoint, HistoryRow};
 
 /// One run.
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -77,6 +77,33 @@ pub struct ScoreRow {
     pub iou: Vec<Option<f64>>,
 }
 
+/// An old result of a run trained again: one of its scores then, or its status alone.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct HistoryExportRow {
+    /// The run id.
+    pub run: String,
+    /// The run's label.
+    pub label: String,
+    /// Its training seed.
+    pub seed: u64,
+    /// When the result was moved to the history, UTC.
+    pub archived_at: String,
+    /// Why: stale, failed, all or only.
+    pub reason: String,
+    /// The run's status then.
+    pub status: &'static str,
+    /// The code that trained it.
+    pub software: Option<String>,
+    /// Its final checkpoint's step.
+    pub final_step: Option<u64>,
+    /// The target domain of the score, if it had one.
+    pub target: Option<String>,
+    /// Which checkpoint was scored.
+    pub checkpoint: Option<&'static str>,
+    /// Mean IoU, in [0, 1].
+    pub miou: Option<f64>,
+}
+
 /// One loss term (or `lr`) of one run at one step.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct CurveRow {
@@ -116,6 +143,8 @@ pub struct Tables {
     pub curves: Vec<CurveRow>,
     /// One row per run and validation step.
     pub validation: Vec<ValidationRow>,
+    /// One row per old result of a run trained again (`sweep run --rerun`).
+    pub history: Vec<HistoryExportRow>,
     /// Scores that could not be read (a bad matrix), named.
     pub problems: Vec<String>,
 }
@@ -128,6 +157,7 @@ pub fn tables(
     snapshot: &Snapshot,
     curves: &[CurvePoint],
     validation: &[(Id, ValidationScore)],
+    history: &[HistoryRow],
 ) -> Tables {
     let runs: Vec<Run> = sweep.runs().collect();
     let order: HashMap<Id, usize> =
@@ -211,6 +241,28 @@ pub fn tables(
             miou: v.miou,
         });
     }
+    for h in history {
+        let Some(&i) = order.get(&h.run) else { continue };
+        let run = &runs[i];
+        let scored = h.score.as_ref().and_then(|m| {
+            let target = run.spec.targets.get(m.target_index as usize)?;
+            let miou = Confusion::from_wire(&m.confusion).ok()?.score(rule_of(target)).miou;
+            Some((target.name().to_string(), m.checkpoint_kind.name(), miou))
+        });
+        out.history.push(HistoryExportRow {
+            run: h.run.to_string(),
+            label: run.label.clone(),
+            seed: run.spec.seed,
+            archived_at: crate::store::utc_text(h.archived_wall_ms),
+            reason: h.reason.clone(),
+            status: h.status.name(),
+            software: h.software.clone(),
+            final_step: h.final_step,
+            target: scored.as_ref().map(|s| s.0.clone()),
+            checkpoint: scored.as_ref().map(|s| s.1),
+            miou: scored.map(|s| s.2),
+        });
+    }
     out
 }
 
@@ -237,7 +289,7 @@ fn strings(names: &[&str]) -> Vec<String> {
 
 impl Tables {
     /// The table names, in the order files are written.
-    pub const NAMES: [&'static str; 4] = ["runs", "scores", "curves", "validation"];
+    pub const NAMES: [&'static str; 5] = ["runs", "scores", "curves", "validation", "history"];
 
     /// Table `name` as CSV with a header line.
     #[must_use]
@@ -316,6 +368,36 @@ impl Tables {
                     vec![v.run.clone(), v.label.clone(), v.step.to_string(), v.miou.to_string()]
                 }),
             ),
+            "history" => csv_lines(
+                &strings(&[
+                    "run",
+                    "label",
+                    "seed",
+                    "archived_at",
+                    "reason",
+                    "status",
+                    "software",
+                    "final_step",
+                    "target",
+                    "checkpoint",
+                    "miou",
+                ]),
+                self.history.iter().map(|h| {
+                    vec![
+                        h.run.clone(),
+                        h.label.clone(),
+                        h.seed.to_string(),
+                        h.archived_at.clone(),
+                        h.reason.clone(),
+                        h.status.to_owned(),
+                        opt(h.software.clone()),
+                        opt(h.final_step),
+                        opt(h.target.clone()),
+                        opt(h.checkpoint),
+                        opt(h.miou),
+                    ]
+                }),
+            ),
             _ => String::new(),
         }
     }
@@ -357,6 +439,7 @@ impl Tables {
             }
             "curves" => lines(&self.curves),
             "validation" => lines(&self.validation),
+            "history" => lines(&self.history),
             _ => String::new(),
         }
     }

@@ -444,7 +444,7 @@ fn export_tables_hold_every_score_curve_and_validation_point_by_the_reports_rule
     };
     let curves = vec![point(10, 0.01, 2.0), point(20, 0.005, 1.0)];
     let validation = vec![(a, protocol::ValidationScore { step: 20, miou: 0.25 })];
-    let tables = super::export::tables(&s, &snapshot, &curves, &validation);
+    let tables = super::export::tables(&s, &snapshot, &curves, &validation, &[]);
 
     assert_eq!(tables.runs.len(), 2);
     assert_eq!((tables.runs[0].status, tables.runs[1].status), ("done", "training"));

@@ -3,8 +3,10 @@
 //! attempt (work id, number, peer, outcome, start and end), the stored checkpoints, the scores
 //! (confusion matrix counts, scans, per target and checkpoint kind), the source-validation
 //! scores per step, the training curves (loss terms and learning rate per step, from the trainers'
-//! progress) and an event log. `meta` also keeps the sweep file's path and text, so a report
-//! needs nothing but the run folder.
+//! progress), an event log, and the history: the results of runs trained again (`sweep run
+//! --rerun`, [`Store::rerun`]), one row per score. `meta` also keeps the sweep file's path and
+//! text, so a report needs nothing but the run folder. (The history table came after layout 3
+//! was fixed; every open creates it if missing, and builds that do not know it ignore it.)
 //!
 //! The store applies the scheduler's [`Record`]s, one transaction per step ([`Store::apply`]),
 //! and hands them back as a [`Snapshot`] ([`Store::load`]) for [`crate::scheduler::Scheduler::
@@ -108,6 +110,21 @@ CREATE TABLE IF NOT EXISTS curves (
     lr REAL,
     losses TEXT NOT NULL,
     PRIMARY KEY (run, step)
+);
+CREATE TABLE IF NOT EXISTS history (
+    run TEXT NOT NULL REFERENCES runs(id),
+    archived_ms INTEGER NOT NULL,
+    reason TEXT NOT NULL,
+    state TEXT NOT NULL,
+    note TEXT,
+    software TEXT,
+    final_step INTEGER,
+    best_step INTEGER,
+    target INTEGER,
+    checkpoint TEXT,
+    classes INTEGER,
+    counts TEXT,
+    scans INTEGER
 );
 CREATE TABLE IF NOT EXISTS events (
     id INTEGER PRIMARY KEY AUTOINCREMENT,
@@ -269,6 +286,36 @@ pub struct CurvePoint {
     pub lr: f64,
     /// Loss terms by name, in the trainer's order.
     pub losses: Vec<(String, f64)>,
+}
+
+/// One score (or, for a run that had none, its status alone) of a run trained again.
+#[derive(Clone, Debug, PartialEq)]
+pub struct HistoryRow {
+    /// The run.
+    pub run: Id,
+    /// When it was moved to the history (Unix milliseconds).
+    pub archived_wall_ms: u64,
+    /// Why: `stale`, `failed`, `all` or `only`.
+    pub reason: String,
+    /// The run's status then.
+    pub status: RunStatus,
+    /// Its note then (a failed run's reason).
+    pub note: Option<String>,
+    /// The software of its finished training attempt, if it recorded one.
+    pub software: Option<String>,
+    /// Its final checkpoint's step.
+    pub final_step: Option<u64>,
+    /// Its best checkpoint's step.
+    pub best_step: Option<u64>,
+    /// One of its scores; `None` for a run that had none.
+    pub score: Option<StoredMetric>,
+}
+
+/// Milliseconds since the Unix epoch, now.
+fn now_unix_ms() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| u64::try_from(d.as_millis()).unwrap_or(u64::MAX))
 }
 
 /// The sweep file a store was registered from.
@@ -612,9 +659,7 @@ impl Store {
     /// [`Action::Log`] line (as an event at `at_ms`, and at the wall-clock time now). Replies are
     /// not the store's business.
     pub fn apply(&mut self, at_ms: u64, actions: &[Action]) -> Result<(), StoreError> {
-        let wall_ms = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map_or(0, |d| u64::try_from(d.as_millis()).unwrap_or(u64::MAX));
+        let wall_ms = now_unix_ms();
         let path = self.path.as_path();
         let tx = self.conn.transaction().map_err(sql(path, "cannot start a transaction"))?;
         for action in actions {
@@ -636,6 +681,124 @@ impl Store {
             }
         }
         tx.commit().map_err(sql(path, "cannot commit a step"))
+    }
+
+    /// Moves the results of `runs` to the history, with `reason`, and makes them pending, so
+    /// that a coordinator trains them again: their scores (with the code that trained them, the
+    /// status and the final and best steps) become history rows, and their attempts,
+    /// checkpoints, validation scores and curves are removed (the checkpoint files go at the
+    /// coordinator's next start). One transaction; returns how many history rows it wrote.
+    pub fn rerun(&mut self, runs: &[Id], reason: &str) -> Result<usize, StoreError> {
+        let wall_ms = int(&self.path, "wall-clock time", now_unix_ms())?;
+        let path = self.path.as_path();
+        let err = sql(path, "cannot move results to the history");
+        let tx = self.conn.transaction().map_err(err)?;
+        let mut archived = 0;
+        for run in runs {
+            let id = run.to_string();
+            archived += tx
+                .execute(
+                    "INSERT INTO history (run, archived_ms, reason, state, note, software, \
+                     final_step, best_step, target, checkpoint, classes, counts, scans) \
+                     SELECT r.id, ?2, ?3, r.state, r.note, \
+                     (SELECT a.software FROM attempts a WHERE a.run = r.id AND a.target IS NULL \
+                      AND a.state = 'finished' ORDER BY a.number DESC LIMIT 1), \
+                     r.final_step, r.best_step, m.target, m.checkpoint, m.classes, m.counts, \
+                     m.scans FROM runs r LEFT JOIN metrics m ON m.run = r.id WHERE r.id = ?1",
+                    params![id, wall_ms, reason],
+                )
+                .map_err(err)?;
+            for table in ["metrics", "validation", "curves", "checkpoints", "attempts"] {
+                tx.execute(&format!("DELETE FROM {table} WHERE run = ?1"), [&id]).map_err(err)?;
+            }
+            let reset = tx
+                .execute(
+                    "UPDATE runs SET state = 'pending', note = NULL, final_hash = NULL, \
+                     final_step = NULL, final_size = NULL, best_hash = NULL, best_step = NULL, \
+                     best_size = NULL WHERE id = ?1",
+                    [&id],
+                )
+                .map_err(err)?;
+            if reset == 0 {
+                return Err(StoreError::UnknownRun {
+                    path: path.to_owned(),
+                    run: *run,
+                    what: "a rerun",
+                });
+            }
+        }
+        tx.execute(
+            "INSERT INTO events (at_ms, kind, text, wall_ms) VALUES (0, 'rerun', ?1, ?2)",
+            params![
+                format!(
+                    "{} run(s) to train again ({reason}); their results are in the history",
+                    runs.len()
+                ),
+                wall_ms
+            ],
+        )
+        .map_err(err)?;
+        tx.commit().map_err(err)?;
+        Ok(archived)
+    }
+
+    /// The history, oldest first.
+    pub fn history(&self) -> Result<Vec<HistoryRow>, StoreError> {
+        let err = self.err("cannot read the history");
+        let mut stmt = self
+            .conn
+            .prepare(
+                "SELECT run, archived_ms, reason, state, note, software, final_step, best_step, \
+                 target, checkpoint, classes, counts, scans FROM history ORDER BY rowid",
+            )
+            .map_err(err)?;
+        let mut rows = stmt.query([]).map_err(err)?;
+        let mut out = Vec::new();
+        while let Some(row) = rows.next().map_err(err)? {
+            let run: String = row.get(0).map_err(err)?;
+            let key = format!("{run} archived at {}", row.get::<_, i64>(1).map_err(err)?);
+            let state: String = row.get(3).map_err(err)?;
+            let step = |i: usize, what| -> Result<Option<u64>, StoreError> {
+                row.get::<_, Option<i64>>(i)
+                    .map_err(err)?
+                    .map(|v| self.uint("history", &key, what, v))
+                    .transpose()
+            };
+            let score = match row.get::<_, Option<u32>>(8).map_err(err)? {
+                None => None,
+                Some(target) => {
+                    let kind: String = row.get(9).map_err(err)?;
+                    let checkpoint_kind =
+                        CheckpointKind::ALL.into_iter().find(|k| k.name() == kind).ok_or_else(
+                            || self.corrupt("history", &key, format!("checkpoint `{kind}`")),
+                        )?;
+                    let counts: String = row.get(11).map_err(err)?;
+                    let counts: Vec<u64> = serde_json::from_str(&counts)
+                        .map_err(|e| self.corrupt("history", &key, format!("counts: {e}")))?;
+                    let scans = row.get::<_, i64>(12).map_err(err)?;
+                    Some(StoredMetric {
+                        run: self.id("history", &key, &run)?,
+                        target_index: target,
+                        checkpoint_kind,
+                        confusion: ConfusionMatrix { classes: row.get(10).map_err(err)?, counts },
+                        scans: self.uint("history", &key, "the scan count", scans)?,
+                    })
+                }
+            };
+            out.push(HistoryRow {
+                run: self.id("history", &key, &run)?,
+                archived_wall_ms: step(1, "the time")?.unwrap_or(0),
+                reason: row.get(2).map_err(err)?,
+                status: RunStatus::parse(&state)
+                    .ok_or_else(|| self.corrupt("history", &key, format!("state `{state}`")))?,
+                note: row.get(4).map_err(err)?,
+                software: row.get(5).map_err(err)?,
+                final_step: step(6, "the final step")?,
+                best_step: step(7, "the best step")?,
+                score,
+            });
+        }
+        Ok(out)
     }
 
     /// Everything the scheduler needs to restore its state.
