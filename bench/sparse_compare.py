@@ -73,7 +73,7 @@ SHAPE = [512, 512, 32]  # the 500 x 500 x 30 grid padded to a multiple of 16 (st
 LR = 0.01
 NUM_CLASSES = 10
 SIZES = {"small": ("MinkUNet18", 0.5), "paper": ("MinkUNet34", 1.0)}
-LAYERS = {"MinkUNet18": [2] * 8, "MinkUNet34": [2, 3, 4, 6, 2, 2, 2, 2]}
+LAYERS = {"MinkUNet14": [1] * 8, "MinkUNet18": [2] * 8, "MinkUNet34": [2, 3, 4, 6, 2, 2, 2, 2]}
 PLANES = [32, 64, 128, 256, 256, 128, 96, 96]
 
 
@@ -239,7 +239,7 @@ def conv_bench(args, sp, threads, rust):
 def build_minkunet(spconv, algo, depth, width, in_ch=1, classes=NUM_CLASSES):
     """MinkUNet of trainer/src/model/minkunet.rs's layer list (stem 5^3 -> 32w, four stride-2
     stages of BasicBlocks, four transposed stages with skip concatenation, 1x1x1 head)."""
-    s = lambda c: max(1, round(c * width))  # noqa: E731
+    s = lambda c: max(1, int(c * width + 0.5))  # noqa: E731 - Rust's round(), half away from 0
     stem_ch, planes, layers = s(32), [s(p) for p in PLANES], LAYERS[depth]
 
     def subm(cin, cout, k, key):
