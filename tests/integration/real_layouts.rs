@@ -272,8 +272,28 @@ fn the_model_leaves_the_tool(dir: &Path, root: &Path, snapshot: &coordinator::sc
         assert_eq!(ours.unwrap().len(), theirs.unwrap().len(), "{name}: one byte per point");
     }
 
+    // A run that has not been trained has nothing to export: a store with the sweep registered
+    // and nothing run.
+    let sweep_file = dir.join("real.yaml");
+    let untrained = spec::load(&sweep_file).unwrap();
+    let runs: Vec<spec::Run> = untrained.runs().collect();
+    let mut store = coordinator::store::Store::open(&dir.join("untrained")).unwrap();
+    store.register(untrained.name(), &runs).unwrap();
+    let yaml = std::fs::read_to_string(&sweep_file).unwrap();
+    let file =
+        coordinator::store::SweepFile { path: "real.yaml".into(), text: yaml, sets: Vec::new() };
+    store.record_sweep_file(untrained.name(), &file).unwrap();
+    drop(store);
+    let short = &run_id[..8];
+
     // Bad input names what is wrong, with status 2, and writes nothing.
+    let no_checkpoint =
+        format!("run {short} (seed 0) has no final checkpoint in untrained (status: pending)");
     for (args, says) in [
+        (
+            vec!["checkpoint", "export", short, "--run-dir", "untrained", "--out", "x.st"],
+            no_checkpoint.as_str(),
+        ),
         (
             vec!["checkpoint", "export", "no such run", "--run-dir", "run", "--out", "x.st"],
             "`no such run`: no run has that label",
