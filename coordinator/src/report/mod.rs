@@ -9,6 +9,7 @@
 //! store and writes the files. Not here: printing (the CLI does it).
 
 pub mod charts;
+pub mod claims;
 pub mod export;
 pub mod figures;
 pub mod html;
@@ -16,6 +17,7 @@ pub mod model;
 pub mod paper;
 pub mod plot;
 pub mod render;
+pub mod stats;
 pub mod table;
 #[cfg(test)]
 mod tests;
@@ -161,6 +163,7 @@ pub fn generate(
         &crate::provenance::code(),
     );
     report.notes.extend(trained.note());
+    report.claims = claims::claims(&collected, &snapshot);
     let charts = all_charts(&collected, &curves, &validation);
     let (figures, figure_notes) = if options.figures {
         figures::draw(dir, sweep, &collected, &snapshot)
@@ -234,6 +237,18 @@ pub fn page(
                 .collect(),
         }],
     }];
+    if !report.claims.is_empty() {
+        let (header, rows) = claims::grid(&report.claims);
+        sections.push(html::Section {
+            heading: render::CLAIMS_HEADING.to_string(),
+            blocks: vec![html::Block::Table {
+                caption: render::CLAIMS_HEADING.to_string(),
+                header,
+                rows,
+                notes: vec![claims::METHOD_NOTE.to_string(), report.provenance.clone()],
+            }],
+        });
+    }
     let kinds = [
         ("fig1-", "mIoU against noise ratio (the paper's Fig. 1)"),
         ("classes-", "Per-class IoU"),

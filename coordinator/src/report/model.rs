@@ -303,6 +303,10 @@ pub struct Report {
     pub rows: Vec<Row>,
     /// Footnotes: definitions, missing values, caveats.
     pub notes: Vec<String>,
+    /// The paper's findings tested on the sweep's runs (filled from the store by
+    /// [`super::generate`]; empty when the sweep has the runs for none).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub claims: Vec<super::claims::Claim>,
 }
 
 /// A method and its switches as a series name for charts: the method, and the switches that

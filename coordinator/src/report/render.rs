@@ -109,7 +109,42 @@ pub fn text(report: &Report) -> String {
     for n in &report.notes {
         let _ = writeln!(out, "  * {n}");
     }
+    if !report.claims.is_empty() {
+        let _ = writeln!(out, "\n{CLAIMS_HEADING}");
+        for c in &report.claims {
+            let _ = writeln!(
+                out,
+                "  [{}] {} ({}; {})",
+                c.verdict.text(),
+                c.finding,
+                c.source,
+                c.metric
+            );
+            for t in &c.tests {
+                let _ = writeln!(out, "      {}", test_line(t));
+            }
+        }
+        let _ = writeln!(out, "  * {}", super::claims::METHOD_NOTE);
+    }
     out
+}
+
+/// The heading of the claims section in every view.
+pub const CLAIMS_HEADING: &str = "Claims of the paper, tested on these runs";
+
+/// One comparison in a line: `A 45.10 ± 0.70 (n 3) > B 40.20 ± 1.10 (n 3): +4.90 [+2.80, +7.00],
+/// p 0.003 — holds`.
+fn test_line(t: &super::claims::Comparison) -> String {
+    let side = |s: &super::claims::Side| match (s.mean, s.std) {
+        (Some(m), Some(sd)) => format!("{} {m:.2} ± {sd:.2} (n {})", s.name, s.values.len()),
+        (Some(m), None) => format!("{} {m:.2} (n {})", s.name, s.values.len()),
+        _ => format!("{} (no value)", s.name),
+    };
+    let stats = match t.welch {
+        Some(w) => format!("{:+.2} [{:+.2}, {:+.2}], p {:.3}", w.diff, w.ci95.0, w.ci95.1, w.p),
+        None => "no interval (fewer than two seeds)".to_string(),
+    };
+    format!("{} > {}: {stats} — {}", side(&t.a), side(&t.b), t.verdict.text())
 }
 
 fn md_escape(s: &str) -> String {
@@ -134,6 +169,16 @@ pub fn markdown(report: &Report) -> String {
     out.push('\n');
     for n in &report.notes {
         let _ = writeln!(out, "- {}", md_escape(n));
+    }
+    if !report.claims.is_empty() {
+        let (header, rows) = super::claims::grid(&report.claims);
+        let _ = writeln!(out, "\n### {CLAIMS_HEADING}\n");
+        let _ = writeln!(out, "| {} |", cells(&header));
+        let _ = writeln!(out, "| {} |", vec!["---"; header.len()].join(" | "));
+        for r in &rows {
+            let _ = writeln!(out, "| {} |", cells(r));
+        }
+        let _ = writeln!(out, "\n{}", md_escape(super::claims::METHOD_NOTE));
     }
     out
 }

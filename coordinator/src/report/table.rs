@@ -144,6 +144,7 @@ pub fn build(c: &Collected, paper: &Paper) -> Report {
         value_columns,
         rows,
         notes,
+        claims: Vec::new(),
     }
 }
 

@@ -483,3 +483,92 @@ fn export_tables_hold_every_score_curve_and_validation_point_by_the_reports_rule
         serde_json::from_str(tables.jsonl("scores").lines().next().unwrap()).unwrap();
     assert!(close(first["iou"][lidar::CLASS_NAMES[0]].as_f64().unwrap(), 10.0 / 15.0), "{first}");
 }
+
+/// One target, three seeds: DGLSS at 0, 10 and 50 % noise, DuNe and TCL at 10 %.
+const CLAIMS_SWEEP: &str = "name: claims
+profile: smoke
+source: synthetic-kitti
+targets: [synthetic-kitti]
+axes:
+  - cases:
+      - {method: dglss, noise.ratio: 0.0}
+      - {method: dglss, noise.ratio: 0.1}
+      - {method: dglss, noise.ratio: 0.5}
+      - {method: dune, noise.ratio: 0.1, polarmix: true, npn: true, branch: strong}
+      - {method: tcl, noise.ratio: 0.1}
+seeds: [0, 1, 2]
+";
+
+#[test]
+fn the_papers_claims_are_tested_with_welchs_t_and_each_verdict_is_reached() {
+    use super::claims::{Verdict, claims};
+    let dir = TempDir::new("claims");
+    let s = sweep(CLAIMS_SWEEP);
+    // Classes 1..=k right and the rest absent: mIoU k/10 under the all-classes rule, so the
+    // per-seed AM over the one target is 10·k %.
+    let k = |run: &Run| -> usize {
+        let seed = run.spec.seed as usize;
+        let pick = |v: [usize; 3]| v[seed];
+        match (run.spec.method, (run.spec.noise.ratio * 10.0).round() as u32) {
+            (Method::Dglss, 0) => pick([8, 9, 8]),
+            (Method::Dglss, 1) => pick([7, 8, 7]),
+            (Method::Dglss, _) => pick([2, 2, 3]),
+            (Method::Dune, _) => pick([9, 9, 10]),
+            _ => pick([9, 10, 10]),
+        }
+    };
+    let classes: Vec<u8> = (1..=10).collect();
+    let snapshot = fixture(&dir, &s, |run, _| Some(matrix(&classes[..k(run)], 0)));
+    let collected = model::collect(&s, &snapshot);
+    let found = claims(&collected, &snapshot);
+    let verdicts: Vec<(&str, Verdict, usize)> =
+        found.iter().map(|c| (c.source, c.verdict, c.tests.len())).collect();
+    assert_eq!(
+        verdicts,
+        [
+            // 0 % vs 10 %: +10 ± 13.1 (inconclusive); 10 % vs 50 %: +50 (holds).
+            ("Table I", Verdict::Inconclusive, 2),
+            // DuNe vs DGLSS: +20, interval [+6.9, +33.1] (holds); vs TCL: −3.3 (inconclusive).
+            ("Table II", Verdict::Inconclusive, 2),
+            // DGLSS 10 % vs TCL 10 %: −23.3, interval [−36.4, −10.2]: does not hold.
+            ("Table II", Verdict::DoesNotHold, 1),
+        ]
+    );
+    let noise = &found[0].tests;
+    assert_eq!(noise[0].a.values, [80.0, 90.0, 80.0]);
+    assert_eq!(noise[0].b.values, [70.0, 80.0, 70.0]);
+    assert_eq!(noise[1].verdict, Verdict::Holds);
+    let dune = &found[1].tests[0];
+    assert_eq!(dune.verdict, Verdict::Holds);
+    // By hand: variances 100/3 each, se = sqrt(2 · 100/9) = 4.714, df = 4, t_{0.975,4} = 2.776.
+    let w = dune.welch.expect("three seeds a side");
+    assert!(close(w.diff, 20.0) && (w.se - (200.0f64 / 9.0).sqrt()).abs() < 1e-12);
+    assert!((w.df - 4.0).abs() < 1e-12);
+    assert!((w.ci95.0 - (20.0 - 2.776_445 * w.se)).abs() < 1e-4, "{:?}", w.ci95);
+    assert_eq!(found[2].tests[0].verdict, Verdict::DoesNotHold);
+
+    // One seed: no interval, so nothing can hold or fail.
+    let one = sweep(&CLAIMS_SWEEP.replace("seeds: [0, 1, 2]", "seeds: [0]"));
+    let dir1 = TempDir::new("claims-one");
+    let snapshot1 = fixture(&dir1, &one, |run, _| Some(matrix(&classes[..k(run)], 0)));
+    let found1 = claims(&model::collect(&one, &snapshot1), &snapshot1);
+    assert!(
+        found1.iter().all(
+            |c| c.verdict == Verdict::Inconclusive && c.tests.iter().all(|t| t.welch.is_none())
+        )
+    );
+
+    // The views show it: a text section, Markdown table and JSON.
+    let mut report = table::build(&collected, &Paper::embedded());
+    report.claims = found;
+    let text = render::text(&report);
+    assert!(text.contains("Claims of the paper, tested on these runs"), "{text}");
+    assert!(text.contains("does not hold"), "{text}");
+    assert!(
+        render::markdown(&report).contains("| TCL is below the noisy DGLSS baseline"),
+        "{}",
+        render::markdown(&report)
+    );
+    let json: serde_json::Value = serde_json::from_str(&render::json(&report)).unwrap();
+    assert_eq!(json["claims"][2]["verdict"], "does_not_hold");
+}
