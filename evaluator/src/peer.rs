@@ -110,15 +110,32 @@ async fn evaluate(
             },
         )
     };
-    if let Err(e) = worker {
-        let text = format!("cannot start the inference thread: {e}");
-        return client.deliver(&failed(attempt, FailureKind::Internal, text)).await;
-    }
+    let worker = match worker {
+        Ok(w) => w,
+        Err(e) => {
+            let text = format!("cannot start the inference thread: {e}");
+            return client.deliver(&failed(attempt, FailureKind::Internal, text)).await;
+        }
+    };
     let mut stop = client.stop_signal();
+    // A scan that takes longer than the lease (a big network on a slow device) must not fence
+    // the attempt: its lease lives while the inference thread does.
+    let mut last =
+        Progress { attempt, done: 0, total: 0, losses: Vec::new(), lr: 0.0, scans_per_s: 0.0 };
+    let mut heartbeat = tokio::time::interval(protocol::peer::heartbeat_period(task.lease_ms));
+    heartbeat.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let result = loop {
         tokio::select! {
+            _ = heartbeat.tick() => {
+                if !worker.is_finished() {
+                    client.progress(protocol::peer::heartbeat(&last)).await;
+                }
+            }
             m = rx.recv() => match m {
-                Some(FromInference::Progress(p)) => client.progress(p).await,
+                Some(FromInference::Progress(p)) => {
+                    last = p.clone();
+                    client.progress(p).await;
+                }
                 Some(FromInference::Done(r)) => break r,
                 None => break Err((FailureKind::Internal, "the inference thread vanished".into())),
             },

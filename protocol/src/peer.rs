@@ -240,8 +240,46 @@ fn message_is_request_for_work(message: &Message) -> bool {
     matches!(message, Message::WorkRequest(_) | Message::Hello(_))
 }
 
+/// How often a peer renews an attempt's lease while its work thread runs: a third of the lease
+/// (at least 100 ms), so two lost heartbeats in a row still leave it alive.
+#[must_use]
+pub fn heartbeat_period(lease_ms: u64) -> Duration {
+    Duration::from_millis((lease_ms / 3).max(100))
+}
+
+/// The heartbeat of an attempt: its last progress without loss terms (so nothing is recorded as
+/// a curve point), which renews the lease. Sent between steps that take longer than the lease
+/// (a slow device, the first step's kernel compilation, a paper-size step on a small node).
+#[must_use]
+pub fn heartbeat(last: &Progress) -> Progress {
+    Progress { losses: Vec::new(), scans_per_s: 0.0, ..last.clone() }
+}
+
 /// Resolves once `stop` turns true (or its sender is gone); holds no borrow across awaits, so
 /// it can sit in a `select!` of a `Send` future.
 pub async fn stopped(stop: &mut watch::Receiver<bool>) {
     let _ = stop.wait_for(|s| *s).await;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::message::{Attempt, LossTerm};
+
+    #[test]
+    fn a_heartbeat_renews_every_third_of_the_lease_and_records_no_curve_point() {
+        assert_eq!(heartbeat_period(30_000), Duration::from_secs(10));
+        assert_eq!(heartbeat_period(150), Duration::from_millis(100), "at least 100 ms");
+        let last = Progress {
+            attempt: Attempt { work: crate::Id([7; 16]), number: 2 },
+            done: 5,
+            total: 9,
+            losses: vec![LossTerm { name: "wce".into(), value: 1.5 }],
+            lr: 0.01,
+            scans_per_s: 3.0,
+        };
+        let beat = heartbeat(&last);
+        assert_eq!((beat.attempt, beat.done, beat.total, beat.lr), (last.attempt, 5, 9, 0.01));
+        assert!(beat.losses.is_empty() && beat.scans_per_s == 0.0);
+    }
 }

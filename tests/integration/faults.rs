@@ -114,3 +114,47 @@ fn a_trainer_frozen_past_its_lease_is_fenced_and_its_late_messages_ignored() {
         "the frozen attempt: {attempts:?}"
     );
 }
+
+/// Steps longer than the lease (here a MinkUNet18 at full width on the debug build, seconds a
+/// step, against a 1 s lease) keep their attempt: the trainer's heartbeat renews the lease while
+/// its training thread works. With one failure allowed, a single fencing would fail the run.
+#[test]
+fn steps_longer_than_the_lease_keep_their_attempt_alive() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(
+        dir.path().join("long.yaml"),
+        "name: long\nprofile: smoke\nsource: synthetic-kitti\ntargets: [synthetic-kitti]\n\
+         base: {method: dglss, noise.ratio: 0.1, steps: 3, checkpoint_every: 10, \
+         model.arch: minkunet18, model.width: 1.0, data.eval_scans: 1}\n",
+    )
+    .unwrap();
+    let lease_ms = 1_000u64;
+    let out = std::process::Command::new(integration::sweep_binary())
+        .args(["run", "long.yaml", "--run-dir", "run", "--max-failures", "1"])
+        .args(["--lease-ms", &lease_ms.to_string()])
+        .current_dir(dir.path())
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    let store = coordinator::store::Store::open(&dir.path().join("run")).unwrap();
+    let s = store.load().unwrap();
+    assert_eq!(s.runs[0].status, RunStatus::Done);
+    let training: Vec<_> = s.attempts.iter().filter(|a| a.target_index.is_none()).collect();
+    assert_eq!(training.len(), 1, "one training attempt, never fenced: {training:?}");
+    assert_eq!(training[0].outcome, Some(AttemptOutcome::Finished));
+    // The steps did take longer than the lease: from the assignment to "trained", the three
+    // took more than three leases (the coordinator's clock, from its event log).
+    let events = store.events(1_000).unwrap();
+    let at = |kind: &str, text: &str| {
+        events.iter().find(|e| e.kind == kind && e.text.contains(text)).map(|e| e.at_ms)
+    };
+    let assigned = at("assign", "run 0 ").expect("the training assignment");
+    let trained = at("trained", "3 steps").expect("the run was trained");
+    let took = trained - assigned;
+    assert!(
+        took > 3 * lease_ms,
+        "training took {took} ms, not longer than 3 leases of {lease_ms} ms"
+    );
+}

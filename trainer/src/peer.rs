@@ -132,6 +132,17 @@ async fn train_attempt(client: &Client, a: Assignment, opts: &TrainerOptions) {
     };
     let cancel = Arc::new(AtomicBool::new(false));
     let (tx, mut rx) = mpsc::unbounded_channel();
+    // Until the first step reports, the heartbeat says where the attempt starts.
+    let mut last = Progress {
+        attempt,
+        done: resume.as_ref().map_or(0, |c| c.step),
+        total: a.spec.steps,
+        losses: Vec::new(),
+        lr: 0.0,
+        scans_per_s: 0.0,
+    };
+    let mut heartbeat = tokio::time::interval(protocol::peer::heartbeat_period(a.lease_ms));
+    heartbeat.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let worker = {
         let (cancel, data_root, spec) = (Arc::clone(&cancel), opts.data_root.clone(), a.spec);
         let validators = opts.validators.clone();
@@ -227,6 +238,14 @@ async fn train_attempt(client: &Client, a: Assignment, opts: &TrainerOptions) {
     let result = loop {
         let message = tokio::select! {
             m = rx.recv() => m,
+            // The lease lives while the training thread does, whatever a step takes; a frozen
+            // or dead process sends nothing and is fenced.
+            _ = heartbeat.tick(), if !fenced => {
+                if !worker.is_finished() {
+                    client.progress(protocol::peer::heartbeat(&last)).await;
+                }
+                continue;
+            }
             _ = protocol::peer::stopped(&mut stop), if !cancel.load(Ordering::Relaxed) => {
                 tracing::info!("stopping: checkpointing the running attempt");
                 cancel.store(true, Ordering::Relaxed);
@@ -235,7 +254,10 @@ async fn train_attempt(client: &Client, a: Assignment, opts: &TrainerOptions) {
         };
         match message {
             None => break Err(TrainError::Checkpoint("the training thread vanished".into())),
-            Some(FromTraining::Progress(p)) if !fenced => client.progress(p).await,
+            Some(FromTraining::Progress(p)) if !fenced => {
+                last = p.clone();
+                client.progress(p).await;
+            }
             Some(FromTraining::Progress(_)) => {}
             Some(FromTraining::Checkpoint { step, bytes }) if !fenced => {
                 match upload(client, attempt, step, &bytes, opts).await {
