@@ -125,6 +125,74 @@ pub fn canonical_access_control(json5: &str) -> Result<String, BusError> {
     access_control_of(&config)
 }
 
+/// Who can reach a session that listens, from its effective configuration: what `sweep run`
+/// checks before it serves work (`--insecure` to serve openly anyway).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Exposure {
+    /// Listen endpoints other hosts can reach (not on a loopback address).
+    pub open_endpoints: Vec<String>,
+    /// Whether connecting needs credentials: a user/password dictionary or mutual TLS.
+    pub authenticated: bool,
+    /// Credentials that still hold the shipped `REPLACE-ME` placeholders, named by where.
+    pub placeholders: Vec<String>,
+}
+
+/// The text the shipped example credentials start with.
+pub const PLACEHOLDER: &str = "REPLACE-ME";
+
+impl BusConfig {
+    /// Who can reach this configuration's session; reads a user/password dictionary file to
+    /// look for the shipped placeholders.
+    pub fn exposure(&self) -> Result<Exposure, BusError> {
+        let config = self.to_zenoh()?;
+        let get = |key: &str| config.get_json(key).unwrap_or_default();
+        let open_endpoints: Vec<String> = json_strings(&get("listen/endpoints"))
+            .into_iter()
+            .filter(|e| !is_loopback_endpoint(e))
+            .collect();
+        let dictionary = json_strings(&get("transport/auth/usrpwd/dictionary_file")).pop();
+        let mtls = get("transport/link/tls/enable_mtls").trim() == "true";
+        let mut placeholders = Vec::new();
+        if json_strings(&get("transport/auth/usrpwd/password"))
+            .iter()
+            .any(|p| p.contains(PLACEHOLDER))
+        {
+            placeholders.push("transport.auth.usrpwd.password".to_string());
+        }
+        if let Some(file) = &dictionary {
+            let text = std::fs::read_to_string(file).map_err(|e| BusError::Config {
+                detail: format!("transport.auth.usrpwd.dictionary_file {file}: {e}"),
+            })?;
+            for (i, line) in text.lines().enumerate() {
+                if line.contains(PLACEHOLDER) {
+                    let user = line.split(':').next().unwrap_or("").trim();
+                    placeholders.push(format!("{file} line {} (user {user})", i + 1));
+                }
+            }
+        }
+        Ok(Exposure { open_endpoints, authenticated: dictionary.is_some() || mtls, placeholders })
+    }
+}
+
+/// The string literals of a JSON text (endpoints, paths: none of them hold a quote).
+fn json_strings(json: &str) -> Vec<String> {
+    json.split('"').skip(1).step_by(2).map(str::to_string).collect()
+}
+
+/// Whether an endpoint such as `tcp/127.0.0.1:7447` or `tcp/[::1]:7447` listens on loopback
+/// only (`localhost` counts; a host name or an unspecified address such as 0.0.0.0 does not).
+#[must_use]
+pub fn is_loopback_endpoint(endpoint: &str) -> bool {
+    let address = endpoint.split_once('/').map_or(endpoint, |(_, a)| a);
+    let address = address.split('#').next().unwrap_or(address);
+    let host = match address.rsplit_once(':') {
+        Some((host, _port)) => host,
+        None => address,
+    };
+    let host = host.trim_start_matches('[').trim_end_matches(']');
+    host == "localhost" || host.parse::<std::net::IpAddr>().is_ok_and(|ip| ip.is_loopback())
+}
+
 fn access_control_of(config: &zenoh::Config) -> Result<String, BusError> {
     config
         .get_json("access_control")
@@ -787,6 +855,16 @@ mod tests {
             let err =
                 session(file, &endpoint).await.err().unwrap_or_else(|| panic!("{name} opened"));
             assert!(matches!(err, BusError::Open { .. }), "{name}: {err}");
+        }
+    }
+
+    #[test]
+    fn loopback_endpoints_are_told_from_reachable_ones() {
+        for e in ["tcp/127.0.0.1:7447", "tcp/[::1]:7447", "tcp/localhost:7447", "udp/127.0.0.2:1"] {
+            assert!(super::is_loopback_endpoint(e), "{e}");
+        }
+        for e in ["tcp/0.0.0.0:7447", "tcp/[::]:7447", "tcp/10.0.0.5:7447", "tcp/head-node:7447"] {
+            assert!(!super::is_loopback_endpoint(e), "{e}");
         }
     }
 }

@@ -110,6 +110,8 @@ fn partitioned(sweep: &'static str, name: &'static str) -> Option<(Namespaces, C
     };
     let mut c = Cluster::new(sweep, name);
     c.listen = format!("tcp/0.0.0.0:{}", port(&c));
+    // Reachable from the namespaces without credentials: the test's own network.
+    c.coordinator_args.push("--insecure".into());
     Some((namespaces, c))
 }
 

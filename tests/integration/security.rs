@@ -73,8 +73,27 @@ impl Drop for Proc {
     }
 }
 
+/// A file of the cluster setup: the shipped one, except that its `REPLACE-ME` placeholder
+/// passwords are test ones (a coordinator refuses to serve with the shipped credentials), in a
+/// copy made once per test process.
 fn cluster(file: &str) -> String {
-    format!("cluster/{file}")
+    static COPY: std::sync::OnceLock<tempfile::TempDir> = std::sync::OnceLock::new();
+    let dir = COPY.get_or_init(|| {
+        let dir = tempfile::tempdir().unwrap();
+        let credentials = dir.path().join("credentials.txt");
+        for entry in std::fs::read_dir(workspace_path!("cluster")).unwrap() {
+            let path = entry.unwrap().path();
+            let name = path.file_name().unwrap().to_str().unwrap().to_string();
+            if !(name.ends_with(".json5") || name.ends_with(".txt")) {
+                continue;
+            }
+            let text = std::fs::read_to_string(&path).unwrap().replace("REPLACE-ME-", "test-only-");
+            let text = text.replace("\"cluster/credentials.txt\"", &format!("{credentials:?}"));
+            std::fs::write(dir.path().join(name), text).unwrap();
+        }
+        dir
+    });
+    dir.path().join(file).display().to_string()
 }
 
 /// A client config that logs in as `user` (or not at all).
@@ -94,7 +113,7 @@ fn login(dir: &Path, name: &str, user: Option<(&str, &str)>) -> PathBuf {
 
 /// The password of `user` in the shipped credentials file.
 fn password(user: &str) -> String {
-    let text = std::fs::read_to_string(workspace_path!("cluster/credentials.txt")).unwrap();
+    let text = std::fs::read_to_string(cluster("credentials.txt")).unwrap();
     text.lines()
         .find_map(|l| l.trim().strip_prefix(user)?.strip_prefix(':').map(str::to_string))
         .unwrap_or_else(|| panic!("{user} is not in cluster/credentials.txt"))
@@ -597,4 +616,61 @@ fn two_sweeps_on_one_network_in_two_namespaces_finish_with_only_their_own_runs()
         assert_eq!(peers(s).len(), 2, "{name}: {:?}", s.attempts);
     }
     assert!(peers(&sa).is_disjoint(&peers(&sb)), "a peer worked for both sweeps");
+}
+
+/// `sweep run` serves work only to hosts that must log in: an endpoint other hosts can reach
+/// without credentials is refused unless `--insecure`, and the shipped placeholder credentials
+/// are refused always. Nothing is started either way.
+#[test]
+fn an_open_or_placeholder_secured_coordinator_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = |args: &[&str]| {
+        Command::new(sweep_binary()).args(args).current_dir(workspace_path!("")).output().unwrap()
+    };
+    let text = |o: &std::process::Output| String::from_utf8_lossy(&o.stderr).into_owned();
+    let run_dir = dir.path().join("run");
+    let run_dir = run_dir.to_str().unwrap();
+    let port = integration::free_port().unwrap();
+    let open = format!("tcp/0.0.0.0:{port}");
+    let base = ["run", "tests/sweeps/faults.yaml", "--run-dir", run_dir, "--no-local-peers"];
+
+    let refused = run(&[&base[..], &["--listen", &open]].concat());
+    assert_eq!(refused.status.code(), Some(2), "{}", text(&refused));
+    assert!(
+        text(&refused).contains(&format!(
+            "{open} can be reached from other hosts and the Zenoh config requires no credentials"
+        )),
+        "{}",
+        text(&refused)
+    );
+    let shipped = run(&[&base[..], &["--zenoh-config", "cluster/coordinator.json5"]].concat());
+    assert_eq!(shipped.status.code(), Some(2), "{}", text(&shipped));
+    assert!(
+        text(&shipped).contains(
+            "still holds the shipped REPLACE-ME placeholder credentials \
+             (cluster/credentials.txt line 1 (user trainer-01); cluster/credentials.txt line 2"
+        ),
+        "{}",
+        text(&shipped)
+    );
+    assert!(!dir.path().join("run").join("sweep.db").exists(), "nothing was started");
+
+    // --insecure serves anyway (and says so); stopped once it serves.
+    let log = dir.path().join("insecure.log");
+    let out = File::create(&log).unwrap();
+    let mut child = Command::new(sweep_binary())
+        .args([&base[..], &["--listen", &open, "--insecure"]].concat())
+        .current_dir(workspace_path!(""))
+        .stdout(out.try_clone().unwrap())
+        .stderr(out)
+        .spawn()
+        .unwrap();
+    let said = wait_until(Duration::from_secs(60), || {
+        let text = std::fs::read_to_string(&log).unwrap_or_default();
+        text.contains("serving").then_some(text)
+    });
+    let _ = child.kill();
+    let _ = child.wait();
+    let said = said.unwrap_or_else(|| std::fs::read_to_string(&log).unwrap_or_default());
+    assert!(said.contains("--insecure: serving work without credentials"), "{said}");
 }

@@ -53,6 +53,11 @@ pub struct RunArgs {
     /// Endpoints to listen on for peers, e.g. tcp/0.0.0.0:7447 (repeatable).
     #[arg(long, value_name = "ENDPOINT")]
     listen: Vec<String>,
+    /// Serve work on endpoints other hosts can reach without a Zenoh config that requires
+    /// credentials (user/password or mutual TLS): any host that reaches the port could then
+    /// take work, fetch checkpoints and report results. For a trusted network only.
+    #[arg(long)]
+    insecure: bool,
     /// Start no local peers: wait for `sweep peer` processes.
     #[arg(long)]
     no_local_peers: bool,
@@ -319,6 +324,36 @@ fn local_datasets(
 }
 
 /// `sweep run FILE`.
+/// Refuses to serve work to anyone who can reach the port: open endpoints without credentials
+/// (unless `--insecure`), and credentials that still hold the shipped placeholders (always).
+/// Returns the warning to log when `--insecure` serves openly.
+fn refuse_exposure(bus: &BusConfig, insecure: bool) -> Result<Option<String>> {
+    let exposure = bus.exposure().map_err(|e| invalid(e.to_string()))?;
+    if !exposure.placeholders.is_empty() {
+        return Err(invalid(format!(
+            "the Zenoh config still holds the shipped {} placeholder credentials ({}): make \
+             your own (cluster/README.md, step 1) before a coordinator serves work",
+            protocol::bus::PLACEHOLDER,
+            exposure.placeholders.join("; ")
+        )));
+    }
+    if !exposure.open_endpoints.is_empty() && !exposure.authenticated && !insecure {
+        return Err(invalid(format!(
+            "{} can be reached from other hosts and the Zenoh config requires no credentials: \
+             any host that reaches the port could take work, fetch checkpoints and report \
+             results. Give --zenoh-config with user/password or mutual TLS (cluster/README.md), \
+             listen on a loopback address, or pass --insecure on a network you trust",
+            exposure.open_endpoints.join(", ")
+        )));
+    }
+    Ok((!exposure.open_endpoints.is_empty() && !exposure.authenticated).then(|| {
+        format!(
+            "--insecure: serving work without credentials to any host that reaches {}",
+            exposure.open_endpoints.join(", ")
+        )
+    }))
+}
+
 /// `--rerun` and `--only`: the chosen runs' results move to the store's history and the runs
 /// become pending, before the coordinator restores from the store.
 fn rerun_chosen(
@@ -389,6 +424,17 @@ pub fn run(args: RunArgs, verbose: Verbosity) -> Result<ExitCode> {
             unreadable.join("\n  ")
         )));
     }
+    // Who could reach the coordinator is settled before anything is written.
+    let mut listen = args.listen.clone();
+    let loopback = if local { Some(loopback_endpoint()?) } else { None };
+    listen.extend(loopback.clone());
+    if listen.is_empty() && args.bus.zenoh_config.is_none() {
+        return Err(invalid(
+            "--no-local-peers needs --listen ENDPOINT (or --zenoh-config) so peers can connect",
+        ));
+    }
+    let bus = bus_config(&args.bus, Mode::Peer, listen, Vec::new());
+    let insecure = refuse_exposure(&bus, args.insecure)?;
     let run_dir = args.run_dir.clone().unwrap_or_else(|| default_run_dir(sweep.name()));
     std::fs::create_dir_all(&run_dir)
         .with_context(|| format!("cannot create the run directory {}", run_dir.display()))?;
@@ -429,21 +475,16 @@ pub fn run(args: RunArgs, verbose: Verbosity) -> Result<ExitCode> {
         );
     }
     super::init_logging(verbose, Some(&run_dir.join("sweep.log")));
-    let namespace = args.namespace.clone().unwrap_or_else(|| sweep.name().to_string());
-    let mut listen = args.listen.clone();
-    let loopback = if local { Some(loopback_endpoint()?) } else { None };
-    listen.extend(loopback.clone());
-    if listen.is_empty() && args.bus.zenoh_config.is_none() {
-        return Err(invalid(
-            "--no-local-peers needs --listen ENDPOINT (or --zenoh-config) so peers can connect",
-        ));
+    if let Some(warning) = insecure {
+        tracing::warn!("{warning}");
     }
+    let namespace = args.namespace.clone().unwrap_or_else(|| sweep.name().to_string());
     let mut config = scheduler::Config::new(sweep.name(), coordinator_id());
     config.lease_ms = args.lease_ms;
     config.max_failures = args.max_failures;
     let opts = ServeOptions {
         run_dir: run_dir.clone(),
-        bus: bus_config(&args.bus, Mode::Peer, listen, Vec::new()),
+        bus,
         namespace: namespace.clone(),
         scheduler: config,
         tick: Duration::from_millis(250),
