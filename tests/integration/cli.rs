@@ -255,11 +255,32 @@ fn usage_and_input_errors_exit_2_with_the_problem_named() {
         (vec!["report", "no/such/dir"], "no/such/dir: no sweep.db here"),
         (vec!["expand", "--format", "yaml", &smoke], "invalid value 'yaml'"),
         (vec!["peer", "--role", "trainer", "--namespace", "x", "--slots", "0"], "--slots 0"),
+        (
+            vec!["peer", "--role", "trainer", "--namespace", "x", "--device", "vulkan:0,gpu:0"],
+            "device vulkan:0 is listed twice",
+        ),
+        (
+            vec!["peer", "--role", "trainer", "--namespace", "x", "--device", "cpu,vulkan:1"],
+            "--device vulkan:1: this binary was built without GPU support",
+        ),
+        (vec!["run", &smoke, "--device", "cpu,cpu"], "cpu is listed twice"),
+        (vec!["run", &smoke, "--device", "cpu,vulkan:1"], "--device vulkan:1: this binary was built"),
     ] {
         let output = run(&args);
         assert_eq!(output.status.code(), Some(2), "{args:?}: {}", stderr(&output));
         assert!(stderr(&output).contains(says), "{args:?}: {}", stderr(&output));
     }
+}
+
+#[test]
+fn cuda_is_said_to_be_vulkan() {
+    let output = run(&["peer", "--role", "trainer", "--namespace", "x", "--device", "cuda:0"]);
+    assert_eq!(output.status.code(), Some(2), "{}", stderr(&output));
+    assert!(
+        stderr(&output).contains("note: --device cuda:0 is the Vulkan device vulkan:0"),
+        "{}",
+        stderr(&output)
+    );
 }
 
 #[test]

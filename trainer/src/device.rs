@@ -1,9 +1,11 @@
 //! Where a run computes: the `--device` spelling, its wire form, and the burn device.
 //!
 //! `cpu` is burn's flex backend (rayon threads, SIMD kernels), always built. With the `gpu`
-//! cargo feature, `cuda:N` and `gpu:N` select the N-th discrete GPU through burn's wgpu backend
-//! on Vulkan (burn's native CUDA backend needs an LLVM download at build time, which cluster
-//! build machines without internet cannot do; Vulkan drives the same NVIDIA GPUs).
+//! cargo feature, `vulkan:N` (or `gpu:N`) is the N-th discrete GPU through burn's wgpu backend on
+//! Vulkan, and `vulkan:auto` the best adapter Vulkan offers (software ones such as Mesa's
+//! lavapipe included). `cuda:N` is accepted as an alias of `vulkan:N` and says so: burn's native
+//! CUDA backend needs an LLVM download at build time, which cluster build machines without
+//! internet cannot do, so this build drives NVIDIA GPUs through Vulkan.
 
 use burn::tensor::Device;
 
@@ -12,22 +14,63 @@ use burn::tensor::Device;
 pub enum ComputeDevice {
     /// The CPU (flex backend).
     Cpu,
-    /// GPU `N` (wgpu on Vulkan); `cuda:N` on the command line means the same GPU.
+    /// Discrete GPU `N` (wgpu on Vulkan).
     Gpu(u32),
+    /// The best adapter Vulkan offers, software ones included.
+    GpuAuto,
 }
 
+/// The wire index of [`ComputeDevice::GpuAuto`] (no real adapter has it).
+pub const AUTO_INDEX: u32 = u32::MAX;
+
 impl ComputeDevice {
-    /// Parses `cpu`, `cuda:N` or `gpu:N`.
+    /// Parses `cpu`, `vulkan:N`, `gpu:N`, `vulkan:auto`, `gpu:auto`, or `cuda:N` (an alias of
+    /// `vulkan:N`: see [`ComputeDevice::alias_note`]).
     pub fn parse(text: &str) -> Result<ComputeDevice, String> {
-        let index = |rest: &str| {
-            rest.parse::<u32>().map_err(|_| format!("device {text:?}: {rest:?} is not a GPU index"))
+        let Some((kind, rest)) = text.split_once(':') else {
+            return match text {
+                "cpu" => Ok(ComputeDevice::Cpu),
+                _ => Err(format!(
+                    "device {text:?}: expected cpu, vulkan:N, vulkan:auto or gpu:N (cuda:N is vulkan:N)"
+                )),
+            };
         };
-        match text {
-            "cpu" => Ok(ComputeDevice::Cpu),
-            t if t.starts_with("cuda:") => Ok(ComputeDevice::Gpu(index(&t[5..])?)),
-            t if t.starts_with("gpu:") => Ok(ComputeDevice::Gpu(index(&t[4..])?)),
-            _ => Err(format!("device {text:?}: expected cpu, cuda:N or gpu:N")),
+        match (kind, rest) {
+            ("vulkan" | "gpu", "auto") => Ok(ComputeDevice::GpuAuto),
+            ("vulkan" | "gpu" | "cuda", n) => n
+                .parse::<u32>()
+                .ok()
+                .filter(|n| *n != AUTO_INDEX)
+                .map(ComputeDevice::Gpu)
+                .ok_or_else(|| format!("device {text:?}: {n:?} is not a GPU index")),
+            _ => Err(format!(
+                "device {text:?}: expected cpu, vulkan:N, vulkan:auto or gpu:N (cuda:N is vulkan:N)"
+            )),
         }
+    }
+
+    /// Parses a comma-separated list (`vulkan:0,vulkan:1`): one slot per device; the same
+    /// device twice is an error.
+    pub fn parse_list(text: &str) -> Result<Vec<ComputeDevice>, String> {
+        let mut out: Vec<ComputeDevice> = Vec::new();
+        for part in text.split(',').map(str::trim) {
+            let d = ComputeDevice::parse(part)?;
+            if out.contains(&d) {
+                return Err(format!("device {d} is listed twice in {text:?}"));
+            }
+            out.push(d);
+        }
+        Ok(out)
+    }
+
+    /// What to tell a user who wrote an alias: `cuda:N` is the Vulkan device `vulkan:N`.
+    #[must_use]
+    pub fn alias_note(text: &str) -> Option<String> {
+        let n = text.strip_prefix("cuda:")?;
+        Some(format!(
+            "--device {text} is the Vulkan device vulkan:{n} (this build drives NVIDIA GPUs \
+             through Vulkan; burn's CUDA backend is not built): write vulkan:{n}"
+        ))
     }
 
     /// True when this build can run on it.
@@ -40,6 +83,7 @@ impl ComputeDevice {
         match self {
             ComputeDevice::Cpu => protocol::Device::Cpu,
             ComputeDevice::Gpu(n) => protocol::Device::Wgpu(n),
+            ComputeDevice::GpuAuto => protocol::Device::Wgpu(AUTO_INDEX),
         }
     }
 
@@ -51,9 +95,11 @@ impl ComputeDevice {
             ComputeDevice::Gpu(n) => {
                 Ok(Device::vulkan(burn::tensor::DeviceKind::DiscreteGpu(n as usize)))
             }
+            #[cfg(feature = "gpu")]
+            ComputeDevice::GpuAuto => Ok(Device::vulkan(burn::tensor::DeviceKind::DefaultDevice)),
             #[cfg(not(feature = "gpu"))]
-            ComputeDevice::Gpu(n) => Err(format!(
-                "gpu:{n}: this binary was built without GPU support; rebuild with \
+            gpu => Err(format!(
+                "{gpu}: this binary was built without GPU support; rebuild with \
                  `cargo build --release --features gpu`"
             )),
         }
@@ -64,7 +110,8 @@ impl std::fmt::Display for ComputeDevice {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             ComputeDevice::Cpu => write!(f, "cpu"),
-            ComputeDevice::Gpu(n) => write!(f, "gpu:{n}"),
+            ComputeDevice::Gpu(n) => write!(f, "vulkan:{n}"),
+            ComputeDevice::GpuAuto => write!(f, "vulkan:auto"),
         }
     }
 }
@@ -74,16 +121,36 @@ mod tests {
     use super::*;
 
     #[test]
-    fn parses_the_three_spellings_and_names_bad_ones() {
+    fn parses_the_spellings_and_names_bad_ones() {
         assert_eq!(ComputeDevice::parse("cpu"), Ok(ComputeDevice::Cpu));
-        assert_eq!(ComputeDevice::parse("cuda:1"), Ok(ComputeDevice::Gpu(1)));
+        assert_eq!(ComputeDevice::parse("vulkan:1"), Ok(ComputeDevice::Gpu(1)));
         assert_eq!(ComputeDevice::parse("gpu:0"), Ok(ComputeDevice::Gpu(0)));
-        assert!(ComputeDevice::parse("cuda:x").unwrap_err().contains("not a GPU index"));
-        assert!(ComputeDevice::parse("tpu").unwrap_err().contains("expected cpu, cuda:N or gpu:N"));
-        assert_eq!(ComputeDevice::Gpu(2).to_string(), "gpu:2");
+        assert_eq!(ComputeDevice::parse("cuda:1"), Ok(ComputeDevice::Gpu(1)));
+        assert_eq!(ComputeDevice::parse("vulkan:auto"), Ok(ComputeDevice::GpuAuto));
+        assert_eq!(ComputeDevice::parse("gpu:auto"), Ok(ComputeDevice::GpuAuto));
+        assert!(ComputeDevice::parse("cuda:auto").unwrap_err().contains("not a GPU index"));
+        assert!(ComputeDevice::parse("vulkan:x").unwrap_err().contains("not a GPU index"));
+        assert!(ComputeDevice::parse("vulkan:4294967295").is_err(), "the auto index is no GPU's");
+        assert!(ComputeDevice::parse("tpu").unwrap_err().contains("expected cpu, vulkan:N"));
+        assert!(ComputeDevice::parse("tpu:0").unwrap_err().contains("expected cpu, vulkan:N"));
+        assert_eq!(ComputeDevice::Gpu(2).to_string(), "vulkan:2");
+        assert_eq!(ComputeDevice::GpuAuto.to_string(), "vulkan:auto");
+        assert_eq!(ComputeDevice::GpuAuto.to_wire(), protocol::Device::Wgpu(AUTO_INDEX));
         assert!(ComputeDevice::Cpu.burn().is_ok());
         if !cfg!(feature = "gpu") {
             assert!(ComputeDevice::Gpu(0).burn().unwrap_err().contains("--features gpu"));
+            assert!(ComputeDevice::GpuAuto.burn().unwrap_err().starts_with("vulkan:auto"));
         }
+    }
+
+    #[test]
+    fn a_device_list_gives_one_slot_each_and_cuda_says_it_is_vulkan() {
+        let list = ComputeDevice::parse_list("vulkan:0, vulkan:1,cuda:2").unwrap();
+        assert_eq!(list, [ComputeDevice::Gpu(0), ComputeDevice::Gpu(1), ComputeDevice::Gpu(2)]);
+        let twice = ComputeDevice::parse_list("vulkan:0,cuda:0").unwrap_err();
+        assert!(twice.contains("vulkan:0 is listed twice"), "{twice}");
+        let note = ComputeDevice::alias_note("cuda:3").unwrap();
+        assert!(note.contains("the Vulkan device vulkan:3") && note.contains("write vulkan:3"));
+        assert_eq!(ComputeDevice::alias_note("vulkan:3"), None);
     }
 }

@@ -67,7 +67,8 @@ pub struct RunArgs {
     /// Local evaluator peers.
     #[arg(long, value_name = "N", default_value_t = 1)]
     evaluators: usize,
-    /// Device of the local peers: cpu, cuda:N or gpu:N.
+    /// Device of the local peers: cpu, vulkan:N (the N-th discrete GPU), vulkan:auto (the best
+    /// Vulkan adapter, software ones included); gpu:N and cuda:N mean vulkan:N.
     #[arg(long, default_value = "cpu")]
     device: String,
     /// Where the local peers find real datasets the sweep file gives no path for:
@@ -131,13 +132,15 @@ pub struct PeerArgs {
     /// The sweep's namespace (its name, unless the coordinator was given --namespace).
     #[arg(long)]
     namespace: String,
-    /// cpu, cuda:N or gpu:N.
+    /// cpu, vulkan:N, vulkan:auto (gpu:N and cuda:N mean vulkan:N), or a comma-separated list
+    /// (vulkan:0,vulkan:1,…): one slot per device.
     #[arg(long, default_value = "cpu")]
     device: String,
     /// Where real datasets live: <DIR>/semantickitti, <DIR>/nuscenes, <DIR>/semanticposs.
     #[arg(long, value_name = "DIR")]
     data_root: Option<PathBuf>,
-    /// Attempts run at once (each slot is its own peer on the bus).
+    /// Attempts run at once on the one --device (each slot is its own peer on the bus); a device
+    /// list gives one slot per device instead.
     #[arg(long, default_value_t = 1)]
     slots: usize,
     #[command(flatten)]
@@ -183,13 +186,28 @@ pub fn default_run_dir(name: &str) -> PathBuf {
 }
 
 fn parse_device(text: &str) -> Result<ComputeDevice> {
-    let d = ComputeDevice::parse(text).map_err(|e| invalid(format!("--device {text}: {e}")))?;
-    if !d.is_built() {
+    let devices = parse_devices(text)?;
+    match devices.as_slice() {
+        [one] => Ok(*one),
+        _ => Err(invalid(format!("--device {text}: `sweep run` takes one device"))),
+    }
+}
+
+/// `--device` as a list, each device built into this binary; an alias is said on stderr.
+fn parse_devices(text: &str) -> Result<Vec<ComputeDevice>> {
+    let devices =
+        ComputeDevice::parse_list(text).map_err(|e| invalid(format!("--device {text}: {e}")))?;
+    for part in text.split(',').map(str::trim) {
+        if let Some(note) = ComputeDevice::alias_note(part) {
+            eprintln!("note: {note}");
+        }
+    }
+    if let Some(d) = devices.iter().find(|d| !d.is_built()) {
         return Err(invalid(format!(
-            "--device {text}: this binary was built without GPU support (cargo build --features gpu)"
+            "--device {d}: this binary was built without GPU support (cargo build --features gpu)"
         )));
     }
-    Ok(d)
+    Ok(devices)
 }
 
 fn loopback_endpoint() -> Result<String> {
@@ -757,10 +775,23 @@ impl Latest {
 /// `sweep peer`.
 pub fn peer(args: PeerArgs, verbose: Verbosity) -> Result<ExitCode> {
     super::init_logging(verbose, None);
-    let device = parse_device(&args.device)?;
+    let listed = parse_devices(&args.device)?;
     if args.slots == 0 {
         return Err(invalid("--slots 0: a peer needs at least one slot"));
     }
+    // One slot per listed device, or --slots slots on the one device.
+    let devices: Vec<ComputeDevice> = match listed.as_slice() {
+        [one] => vec![*one; args.slots],
+        _ if args.slots != 1 => {
+            return Err(invalid(format!(
+                "--device {} lists {} devices, one slot each: leave out --slots {}",
+                args.device,
+                listed.len(),
+                args.slots
+            )));
+        }
+        _ => listed,
+    };
     let role = match args.role {
         RoleArg::Trainer => Role::Trainer,
         RoleArg::Evaluator => Role::Evaluator,
@@ -780,8 +811,9 @@ pub fn peer(args: PeerArgs, verbose: Verbosity) -> Result<ExitCode> {
         .context("cannot start the async runtime")?;
     runtime.block_on(async move {
         let stop = stop_on_signals();
-        let tasks: Vec<_> = (0..args.slots)
-            .map(|_| {
+        let tasks: Vec<_> = devices
+            .into_iter()
+            .map(|device| {
                 spawn_peer(
                     bus.clone(),
                     keys.clone(),
