@@ -264,7 +264,10 @@ fn usage_and_input_errors_exit_2_with_the_problem_named() {
             "--device vulkan:1: this binary was built without GPU support",
         ),
         (vec!["run", &smoke, "--device", "cpu,cpu"], "cpu is listed twice"),
-        (vec!["run", &smoke, "--device", "cpu,vulkan:1"], "--device vulkan:1: this binary was built"),
+        (
+            vec!["run", &smoke, "--device", "cpu,vulkan:1"],
+            "--device vulkan:1: this binary was built",
+        ),
     ] {
         let output = run(&args);
         assert_eq!(output.status.code(), Some(2), "{args:?}: {}", stderr(&output));
