@@ -183,8 +183,9 @@ impl Core {
         // Counting runs costs O(runs): only after a step that changed a run's status.
         let status_changed =
             actions.iter().any(|a| matches!(a, Action::Persist(Record::RunState { .. })));
-        // Persist before anything leaves this process.
-        self.store.apply(now, &actions)?;
+        // Persist before anything leaves this process; an attempt's software with it.
+        let software = &self.software;
+        self.store.apply_with_software(now, &actions, &|peer| software.get(&peer).cloned())?;
         let mut reply = None;
         for action in actions {
             if let Action::Persist(record) = &action {
@@ -192,11 +193,8 @@ impl Core {
             }
             match action {
                 Action::Reply(m) => reply = Some(m),
-                Action::Persist(Record::AttemptStarted { attempt, peer, .. }) => {
+                Action::Persist(Record::AttemptStarted { attempt, .. }) => {
                     self.active.lock().unwrap_or_else(PoisonError::into_inner).insert(attempt);
-                    if let Some(software) = self.software.get(&peer) {
-                        self.store.record_attempt_software(attempt, software)?;
-                    }
                 }
                 Action::Persist(Record::AttemptEnded { attempt, .. }) => {
                     self.active.lock().unwrap_or_else(PoisonError::into_inner).remove(&attempt);

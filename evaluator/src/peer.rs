@@ -78,11 +78,22 @@ async fn evaluate(
     let checkpoint = match cache {
         Some((hash, c)) if *hash == task.checkpoint.hash => Arc::clone(c),
         _ => {
-            let fetched =
-                transfer::fetch(client.bus(), client.keys(), &task.checkpoint, &opts.transfer)
-                    .await
-                    .map_err(|e| e.to_string())
-                    .and_then(|b| Checkpoint::from_bytes(&b).map_err(|e| e.to_string()));
+            let starting = Progress {
+                attempt,
+                done: 0,
+                total: 0,
+                losses: Vec::new(),
+                lr: 0.0,
+                scans_per_s: 0.0,
+            };
+            let period = protocol::peer::heartbeat_period(task.lease_ms);
+            let fetch =
+                transfer::fetch(client.bus(), client.keys(), &task.checkpoint, &opts.transfer);
+            let fetched = client
+                .with_heartbeat(&starting, period, fetch)
+                .await
+                .map_err(|e| e.to_string())
+                .and_then(|b| Checkpoint::from_bytes(&b).map_err(|e| e.to_string()));
             match fetched {
                 Ok(c) => {
                     let c = Arc::new(c);

@@ -184,6 +184,25 @@ impl Client {
         }
     }
 
+    /// Runs `work` (a checkpoint's fetch or upload) while renewing the attempt's lease with
+    /// `beat` every `period`: moving a big checkpoint over a slow link is work too.
+    pub async fn with_heartbeat<F: std::future::Future>(
+        &self,
+        beat: &Progress,
+        period: Duration,
+        work: F,
+    ) -> F::Output {
+        let mut ticks = tokio::time::interval_at(tokio::time::Instant::now() + period, period);
+        ticks.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        tokio::pin!(work);
+        loop {
+            tokio::select! {
+                out = &mut work => return out,
+                _ = ticks.tick() => self.progress(heartbeat(beat)).await,
+            }
+        }
+    }
+
     /// Waits `pause`, or less if the peer is told to stop.
     pub async fn pause(&self, pause: Duration) -> Result<(), PeerError> {
         let mut stop = self.stop.clone();

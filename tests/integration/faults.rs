@@ -115,9 +115,10 @@ fn a_trainer_frozen_past_its_lease_is_fenced_and_its_late_messages_ignored() {
     );
 }
 
-/// Steps longer than the lease (here a MinkUNet18 at full width on the debug build, seconds a
-/// step, against a 1 s lease) keep their attempt: the trainer's heartbeat renews the lease while
-/// its training thread works. With one failure allowed, a single fencing would fail the run.
+/// Steps longer than the lease (here the paper's MinkUNet34 at full width on the debug build,
+/// several seconds a step, against a 3 s lease: short enough to expire between steps, long enough
+/// for a coordinator starved by a loaded CI box) keep their attempt: the peers' heartbeat renews
+/// the lease while the work thread runs. A single fencing would show as a second attempt.
 #[test]
 fn steps_longer_than_the_lease_keep_their_attempt_alive() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
@@ -125,11 +126,11 @@ fn steps_longer_than_the_lease_keep_their_attempt_alive() {
     std::fs::write(
         dir.path().join("long.yaml"),
         "name: long\nprofile: smoke\nsource: synthetic-kitti\ntargets: [synthetic-kitti]\n\
-         base: {method: dglss, noise.ratio: 0.1, steps: 3, checkpoint_every: 10, \
-         model.arch: minkunet18, model.width: 1.0, data.eval_scans: 1}\n",
+         base: {method: dglss, noise.ratio: 0.1, steps: 2, checkpoint_every: 10, \
+         model.arch: minkunet34, model.width: 1.0, data.eval_scans: 1}\n",
     )
     .unwrap();
-    let lease_ms = 1_000u64;
+    let lease_ms = 3_000u64;
     let out = std::process::Command::new(integration::sweep_binary())
         .args(["run", "long.yaml", "--run-dir", "run", "--max-failures", "1"])
         .args(["--lease-ms", &lease_ms.to_string()])
@@ -144,17 +145,17 @@ fn steps_longer_than_the_lease_keep_their_attempt_alive() {
     let training: Vec<_> = s.attempts.iter().filter(|a| a.target_index.is_none()).collect();
     assert_eq!(training.len(), 1, "one training attempt, never fenced: {training:?}");
     assert_eq!(training[0].outcome, Some(AttemptOutcome::Finished));
-    // The steps did take longer than the lease: from the assignment to "trained", the three
-    // took more than three leases (the coordinator's clock, from its event log).
+    // The steps did take longer than the lease: from the assignment to "trained", the two took
+    // more than two leases (the coordinator's clock, from its event log).
     let events = store.events(1_000).unwrap();
     let at = |kind: &str, text: &str| {
         events.iter().find(|e| e.kind == kind && e.text.contains(text)).map(|e| e.at_ms)
     };
     let assigned = at("assign", "run 0 ").expect("the training assignment");
-    let trained = at("trained", "3 steps").expect("the run was trained");
+    let trained = at("trained", "2 steps").expect("the run was trained");
     let took = trained - assigned;
     assert!(
-        took > 3 * lease_ms,
-        "training took {took} ms, not longer than 3 leases of {lease_ms} ms"
+        took > 2 * lease_ms,
+        "training took {took} ms, not longer than 2 leases of {lease_ms} ms"
     );
 }

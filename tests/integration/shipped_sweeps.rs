@@ -8,7 +8,7 @@ use spec::load;
 /// are at least as strict as the recipes' own.
 #[test]
 fn every_shipped_run_is_a_valid_training_plan_and_recipe() {
-    for name in ["smoke", "noise", "methods", "ablation"] {
+    for name in ["smoke", "noise", "methods", "ablation", "claims"] {
         let path = workspace_path!("sweeps").join(format!("{name}.yaml"));
         let sweep = load(&path).unwrap_or_else(|e| panic!("{name}: {e}"));
         for run in sweep.runs() {

@@ -115,9 +115,21 @@ async fn train_attempt(client: &Client, a: Assignment, opts: &TrainerOptions) {
         Ok(p) => p,
         Err(e) => return client.deliver(&failed(attempt, e.failure_kind(), e.to_string())).await,
     };
+    let period = protocol::peer::heartbeat_period(a.lease_ms);
+    let starting = Progress {
+        attempt,
+        done: a.resume.map_or(0, |r| r.step),
+        total: a.spec.steps,
+        losses: Vec::new(),
+        lr: 0.0,
+        scans_per_s: 0.0,
+    };
     let resume = match a.resume {
         None => None,
-        Some(r) => match fetch_checkpoint(client, &r, &opts.transfer).await {
+        Some(r) => match client
+            .with_heartbeat(&starting, period, fetch_checkpoint(client, &r, &opts.transfer))
+            .await
+        {
             Ok(c) => Some(c),
             Err(text) => {
                 return client.deliver(&failed(attempt, FailureKind::Checkpoint, text)).await;
@@ -133,15 +145,8 @@ async fn train_attempt(client: &Client, a: Assignment, opts: &TrainerOptions) {
     let cancel = Arc::new(AtomicBool::new(false));
     let (tx, mut rx) = mpsc::unbounded_channel();
     // Until the first step reports, the heartbeat says where the attempt starts.
-    let mut last = Progress {
-        attempt,
-        done: resume.as_ref().map_or(0, |c| c.step),
-        total: a.spec.steps,
-        losses: Vec::new(),
-        lr: 0.0,
-        scans_per_s: 0.0,
-    };
-    let mut heartbeat = tokio::time::interval(protocol::peer::heartbeat_period(a.lease_ms));
+    let mut last = starting;
+    let mut heartbeat = tokio::time::interval(period);
     heartbeat.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let worker = {
         let (cancel, data_root, spec) = (Arc::clone(&cancel), opts.data_root.clone(), a.spec);
@@ -260,7 +265,10 @@ async fn train_attempt(client: &Client, a: Assignment, opts: &TrainerOptions) {
             }
             Some(FromTraining::Progress(_)) => {}
             Some(FromTraining::Checkpoint { step, bytes }) if !fenced => {
-                match upload(client, attempt, step, &bytes, opts).await {
+                match client
+                    .with_heartbeat(&last, period, upload(client, attempt, step, &bytes, opts))
+                    .await
+                {
                     Ok(r) => last_upload = Some(r),
                     Err(e) => {
                         // Refused: fenced. Anything else: the lease will tell; stop either way,
@@ -285,7 +293,8 @@ async fn train_attempt(client: &Client, a: Assignment, opts: &TrainerOptions) {
                 Best::None => None,
                 Best::Final => Some(checkpoint),
                 Best::Earlier { step, bytes } => {
-                    match upload(client, attempt, step, &bytes, opts).await {
+                    let upload = upload(client, attempt, step, &bytes, opts);
+                    match client.with_heartbeat(&last, period, upload).await {
                         Ok(r) => Some(r),
                         Err(e) => {
                             tracing::warn!(error = %e, "best checkpoint upload failed");

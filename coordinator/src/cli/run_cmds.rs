@@ -683,6 +683,8 @@ async fn show_progress(
                 sweep_bar.set_message(counts_text(&c));
                 latest.counts = c;
             }
+            // A heartbeat (no loss terms, no speed) renews a lease and says nothing new.
+            Notice::Progress(p) if p.losses.is_empty() && p.scans_per_s == 0.0 => {}
             Notice::Progress(p) => {
                 let bar = bars.entry(p.attempt).or_insert_with(|| {
                     let b = multi.add(ProgressBar::new(p.total));

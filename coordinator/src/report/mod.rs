@@ -21,6 +21,7 @@ pub mod stats;
 pub mod table;
 #[cfg(test)]
 mod tests;
+pub mod verdict;
 
 use std::path::{Path, PathBuf};
 
@@ -238,14 +239,14 @@ pub fn page(
         }],
     }];
     if !report.claims.is_empty() {
-        let (header, rows) = claims::grid(&report.claims);
+        let (header, rows) = verdict::grid(&report.claims);
         sections.push(html::Section {
             heading: render::CLAIMS_HEADING.to_string(),
             blocks: vec![html::Block::Table {
                 caption: render::CLAIMS_HEADING.to_string(),
                 header,
                 rows,
-                notes: vec![claims::METHOD_NOTE.to_string(), report.provenance.clone()],
+                notes: vec![verdict::METHOD_NOTE.to_string(), report.provenance.clone()],
             }],
         });
     }

@@ -252,18 +252,7 @@ impl Cell {
     }
 }
 
-/// Mean and sample standard deviation (n − 1 in the denominator; `None` below two values).
-#[must_use]
-pub fn mean_std(values: &[f64]) -> (Option<f64>, Option<f64>) {
-    if values.is_empty() {
-        return (None, None);
-    }
-    let n = values.len() as f64;
-    let mean = values.iter().sum::<f64>() / n;
-    let std = (values.len() > 1)
-        .then(|| (values.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / (n - 1.0)).sqrt());
-    (Some(mean), std)
-}
+pub use super::stats::mean_std;
 
 /// One row of a table.
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -306,7 +295,7 @@ pub struct Report {
     /// The paper's findings tested on the sweep's runs (filled from the store by
     /// [`super::generate`]; empty when the sweep has the runs for none).
     #[serde(skip_serializing_if = "Vec::is_empty")]
-    pub claims: Vec<super::claims::Claim>,
+    pub claims: Vec<super::verdict::Claim>,
 }
 
 /// A method and its switches as a series name for charts: the method, and the switches that

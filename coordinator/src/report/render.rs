@@ -124,7 +124,7 @@ pub fn text(report: &Report) -> String {
                 let _ = writeln!(out, "      {}", test_line(t));
             }
         }
-        let _ = writeln!(out, "  * {}", super::claims::METHOD_NOTE);
+        let _ = writeln!(out, "  * {}", super::verdict::METHOD_NOTE);
     }
     out
 }
@@ -134,8 +134,8 @@ pub const CLAIMS_HEADING: &str = "Claims of the paper, tested on these runs";
 
 /// One comparison in a line: `A 45.10 ± 0.70 (n 3) > B 40.20 ± 1.10 (n 3): +4.90 [+2.80, +7.00],
 /// p 0.003 — holds`.
-fn test_line(t: &super::claims::Comparison) -> String {
-    let side = |s: &super::claims::Side| match (s.mean, s.std) {
+fn test_line(t: &super::verdict::Comparison) -> String {
+    let side = |s: &super::verdict::Side| match (s.mean, s.std) {
         (Some(m), Some(sd)) => format!("{} {m:.2} ± {sd:.2} (n {})", s.name, s.values.len()),
         (Some(m), None) => format!("{} {m:.2} (n {})", s.name, s.values.len()),
         _ => format!("{} (no value)", s.name),
@@ -171,14 +171,14 @@ pub fn markdown(report: &Report) -> String {
         let _ = writeln!(out, "- {}", md_escape(n));
     }
     if !report.claims.is_empty() {
-        let (header, rows) = super::claims::grid(&report.claims);
+        let (header, rows) = super::verdict::grid(&report.claims);
         let _ = writeln!(out, "\n### {CLAIMS_HEADING}\n");
         let _ = writeln!(out, "| {} |", cells(&header));
         let _ = writeln!(out, "| {} |", vec!["---"; header.len()].join(" | "));
         for r in &rows {
             let _ = writeln!(out, "| {} |", cells(r));
         }
-        let _ = writeln!(out, "\n{}", md_escape(super::claims::METHOD_NOTE));
+        let _ = writeln!(out, "\n{}", md_escape(super::verdict::METHOD_NOTE));
     }
     out
 }

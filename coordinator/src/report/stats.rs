@@ -3,6 +3,19 @@
 //! of the difference of means, from Student's t distribution (the regularised incomplete beta
 //! function by its continued fraction, and ln Γ by Lanczos' approximation).
 
+/// Mean and sample standard deviation (n − 1 in the denominator; `None` below two values).
+#[must_use]
+pub fn mean_std(values: &[f64]) -> (Option<f64>, Option<f64>) {
+    if values.is_empty() {
+        return (None, None);
+    }
+    let n = values.len() as f64;
+    let mean = values.iter().sum::<f64>() / n;
+    let std = (values.len() > 1)
+        .then(|| (values.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / (n - 1.0)).sqrt());
+    (Some(mean), std)
+}
+
 /// Welch's test of two samples' means.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
 pub struct Welch {

@@ -501,7 +501,8 @@ seeds: [0, 1, 2]
 
 #[test]
 fn the_papers_claims_are_tested_with_welchs_t_and_each_verdict_is_reached() {
-    use super::claims::{Verdict, claims};
+    use super::claims::claims;
+    use super::verdict::Verdict;
     let dir = TempDir::new("claims");
     let s = sweep(CLAIMS_SWEEP);
     // Classes 1..=k right and the rest absent: mIoU k/10 under the all-classes rule, so the

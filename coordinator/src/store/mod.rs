@@ -659,12 +659,23 @@ impl Store {
     /// [`Action::Log`] line (as an event at `at_ms`, and at the wall-clock time now). Replies are
     /// not the store's business.
     pub fn apply(&mut self, at_ms: u64, actions: &[Action]) -> Result<(), StoreError> {
+        self.apply_with_software(at_ms, actions, &|_| None)
+    }
+
+    /// [`Store::apply`], recording with every attempt it starts the software its peer's hello
+    /// named (`software_of(peer)`), in the same transaction.
+    pub fn apply_with_software(
+        &mut self,
+        at_ms: u64,
+        actions: &[Action],
+        software_of: &dyn Fn(Id) -> Option<String>,
+    ) -> Result<(), StoreError> {
         let wall_ms = now_unix_ms();
         let path = self.path.as_path();
         let tx = self.conn.transaction().map_err(sql(path, "cannot start a transaction"))?;
         for action in actions {
             match action {
-                Action::Persist(record) => apply_record(&tx, path, record)?,
+                Action::Persist(record) => apply_record(&tx, path, record, software_of)?,
                 Action::Log { kind, text, .. } => {
                     tx.execute(
                         "INSERT INTO events (at_ms, kind, text, wall_ms) VALUES (?1, ?2, ?3, ?4)",
@@ -1125,7 +1136,12 @@ fn sql<'a>(
     move |source| StoreError::Sqlite { path: path.to_owned(), what, source }
 }
 
-fn apply_record(tx: &Transaction<'_>, path: &Path, record: &Record) -> Result<(), StoreError> {
+fn apply_record(
+    tx: &Transaction<'_>,
+    path: &Path,
+    record: &Record,
+    software_of: &dyn Fn(Id) -> Option<String>,
+) -> Result<(), StoreError> {
     let unknown_run = |run: Id, what| StoreError::UnknownRun { path: path.to_owned(), run, what };
     match record {
         Record::RunState { run, status, note } => {
@@ -1141,8 +1157,8 @@ fn apply_record(tx: &Transaction<'_>, path: &Path, record: &Record) -> Result<()
         }
         Record::AttemptStarted { attempt, run, target_index, peer, at_ms } => {
             tx.execute(
-                "INSERT INTO attempts (work, number, run, target, peer, state, started_ms) \
-                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)",
+                "INSERT INTO attempts (work, number, run, target, peer, state, started_ms, \
+                 software) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8)",
                 params![
                     attempt.work.to_string(),
                     attempt.number,
@@ -1150,7 +1166,8 @@ fn apply_record(tx: &Transaction<'_>, path: &Path, record: &Record) -> Result<()
                     target_index,
                     peer.to_string(),
                     RUNNING,
-                    int(path, "start time", *at_ms)?
+                    int(path, "start time", *at_ms)?,
+                    software_of(*peer)
                 ],
             )
             .map_err(sql(path, "cannot record an attempt"))?;

@@ -617,3 +617,32 @@ fn the_software_of_each_runs_last_finished_training_attempt_is_kept() {
     assert_eq!(software.len(), 1);
     assert_eq!(software[&r0], "new (git 2) cpu@y");
 }
+
+#[test]
+fn an_attempts_software_is_stored_in_the_step_that_starts_it() {
+    let dir = TempDir::new("store");
+    let runs = runs(1);
+    let r0 = id(&runs[0]);
+    let mut store = Store::open(dir.path()).unwrap();
+    store.register("s", &runs).unwrap();
+    let peer = Id([9; 16]);
+    let software = |p: Id| (p == peer).then(|| "sweep 1 (git 3) cpu@z".to_string());
+    store
+        .apply_with_software(
+            1,
+            &[
+                Action::Persist(started(r0, 1, r0, None, 1)),
+                Action::Persist(ended(r0, 1, AttemptOutcome::Finished, 2)),
+            ],
+            &software,
+        )
+        .unwrap();
+    assert_eq!(store.training_software().unwrap()[&r0], "sweep 1 (git 3) cpu@z");
+    // A step that fails stores neither the attempt nor its software.
+    let bad = [
+        Action::Persist(started(r0, 2, r0, None, 3)),
+        Action::Persist(ended(Id([1; 16]), 1, AttemptOutcome::Finished, 4)),
+    ];
+    assert!(store.apply_with_software(2, &bad, &software).is_err());
+    assert_eq!(store.load().unwrap().attempts.len(), 1);
+}
