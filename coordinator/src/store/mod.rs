@@ -28,7 +28,7 @@ use std::time::Duration;
 use protocol::{
     Attempt, CheckpointKind, CheckpointRef, ConfusionMatrix, Id, Sha256, ValidationScore,
 };
-use rusqlite::{Connection, OptionalExtension, Transaction, params};
+use rusqlite::{Connection, OptionalExtension, Transaction, TransactionBehavior, params};
 
 use crate::scheduler::{
     Action, AttemptOutcome, Record, RunStatus, Snapshot, StoredAttempt, StoredCheckpoint,
@@ -352,6 +352,9 @@ impl Store {
         Ok(store)
     }
 
+    // Every transaction here writes, so each begins IMMEDIATE: it takes the write lock first
+    // (waiting up to the busy timeout) instead of reading and then failing at once with "database
+    // is locked" when another process wrote in between (WAL's stale read snapshot).
     fn init(&mut self) -> Result<(), StoreError> {
         let path = self.path.as_path();
         let err = sql(path, "cannot set up the database");
@@ -369,7 +372,8 @@ impl Store {
         }
         self.conn.pragma_update(None, "synchronous", "NORMAL").map_err(err)?;
         self.conn.pragma_update(None, "foreign_keys", true).map_err(err)?;
-        let tx = self.conn.transaction().map_err(err)?;
+        let tx =
+            self.conn.transaction_with_behavior(TransactionBehavior::Immediate).map_err(err)?;
         tx.execute_batch(SCHEMA).map_err(err)?;
         let version: Option<String> = tx
             .query_row("SELECT value FROM meta WHERE key = 'version'", [], |r| r.get(0))
@@ -415,7 +419,10 @@ impl Store {
     pub fn register(&mut self, sweep: &str, runs: &[Run]) -> Result<Registered, StoreError> {
         let path = self.path.as_path();
         let err = |what| sql(path, what);
-        let tx = self.conn.transaction().map_err(err("cannot start a transaction"))?;
+        let tx = self
+            .conn
+            .transaction_with_behavior(TransactionBehavior::Immediate)
+            .map_err(err("cannot start a transaction"))?;
         let stored: Option<String> = tx
             .query_row("SELECT value FROM meta WHERE key = 'sweep'", [], |r| r.get(0))
             .optional()
@@ -503,7 +510,10 @@ impl Store {
     pub fn record_sweep_file(&mut self, sweep: &str, given: &SweepFile) -> Result<(), StoreError> {
         let file = self.path.as_path();
         let err = |what| sql(file, what);
-        let tx = self.conn.transaction().map_err(err("cannot start a transaction"))?;
+        let tx = self
+            .conn
+            .transaction_with_behavior(TransactionBehavior::Immediate)
+            .map_err(err("cannot start a transaction"))?;
         let stored: Option<String> = tx
             .query_row("SELECT value FROM meta WHERE key = 'sweep'", [], |r| r.get(0))
             .optional()
@@ -581,7 +591,10 @@ impl Store {
         }
         let path = self.path.as_path();
         let err = |what| sql(path, what);
-        let tx = self.conn.transaction().map_err(err("cannot start a transaction"))?;
+        let tx = self
+            .conn
+            .transaction_with_behavior(TransactionBehavior::Immediate)
+            .map_err(err("cannot start a transaction"))?;
         {
             let mut put = tx
                 .prepare(
@@ -672,7 +685,10 @@ impl Store {
     ) -> Result<(), StoreError> {
         let wall_ms = now_unix_ms();
         let path = self.path.as_path();
-        let tx = self.conn.transaction().map_err(sql(path, "cannot start a transaction"))?;
+        let tx = self
+            .conn
+            .transaction_with_behavior(TransactionBehavior::Immediate)
+            .map_err(sql(path, "cannot start a transaction"))?;
         for action in actions {
             match action {
                 Action::Persist(record) => apply_record(&tx, path, record, software_of)?,
@@ -703,7 +719,8 @@ impl Store {
         let wall_ms = int(&self.path, "wall-clock time", now_unix_ms())?;
         let path = self.path.as_path();
         let err = sql(path, "cannot move results to the history");
-        let tx = self.conn.transaction().map_err(err)?;
+        let tx =
+            self.conn.transaction_with_behavior(TransactionBehavior::Immediate).map_err(err)?;
         let mut archived = 0;
         for run in runs {
             let id = run.to_string();
