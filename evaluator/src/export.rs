@@ -125,16 +125,21 @@ pub fn export(dir: &Path, inference: &Inference) -> Result<ExportReport, ExportE
     Ok(ExportReport { scans: inference.scans, points, scores })
 }
 
+/// Whether `name` is one path component that stays inside its directory (no `.`, `..`,
+/// separators or odd characters).
+pub(crate) fn is_plain_name(name: &str) -> bool {
+    !name.is_empty()
+        && name != "."
+        && name != ".."
+        && name.chars().all(|c| c.is_ascii_alphanumeric() || "-_.+".contains(c))
+}
+
 /// Refuses sequence names that would leave the directory and scans that would share a file.
 fn check_names(scans: &[ScanPrediction]) -> Result<(), ExportError> {
     let mut seen = std::collections::HashMap::new();
     for s in scans {
         let seq = &s.scan.id.sequence;
-        let plain = !seq.is_empty()
-            && seq != "."
-            && seq != ".."
-            && seq.chars().all(|c| c.is_ascii_alphanumeric() || "-_.+".contains(c));
-        if !plain {
+        if !is_plain_name(seq) {
             return Err(ExportError::BadSequence { index: s.index, sequence: seq.clone() });
         }
         if let Some(first) = seen.insert((seq.clone(), s.scan.id.frame), s.index) {

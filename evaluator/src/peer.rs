@@ -78,14 +78,7 @@ async fn evaluate(
     let checkpoint = match cache {
         Some((hash, c)) if *hash == task.checkpoint.hash => Arc::clone(c),
         _ => {
-            let starting = Progress {
-                attempt,
-                done: 0,
-                total: 0,
-                losses: Vec::new(),
-                lr: 0.0,
-                scans_per_s: 0.0,
-            };
+            let starting = protocol::peer::starting_progress(attempt, 0, 0);
             let period = protocol::peer::heartbeat_period(task.lease_ms);
             let fetch =
                 transfer::fetch(client.bus(), client.keys(), &task.checkpoint, &opts.transfer);
@@ -131,8 +124,7 @@ async fn evaluate(
     let mut stop = client.stop_signal();
     // A scan that takes longer than the lease (a big network on a slow device) must not fence
     // the attempt: its lease lives while the inference thread does.
-    let mut last =
-        Progress { attempt, done: 0, total: 0, losses: Vec::new(), lr: 0.0, scans_per_s: 0.0 };
+    let mut last = protocol::peer::starting_progress(attempt, 0, 0);
     let mut heartbeat = tokio::time::interval(protocol::peer::heartbeat_period(task.lease_ms));
     heartbeat.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let result = loop {

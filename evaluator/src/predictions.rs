@@ -14,7 +14,7 @@ use std::path::{Path, PathBuf};
 
 use lidar::{Dataset, ScanId};
 
-use crate::export::ExportError;
+use crate::export::{ExportError, is_plain_name};
 
 /// Which ids the files hold.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -32,15 +32,9 @@ pub fn relative_path(
     label_file: Option<&Path>,
     split: &str,
 ) -> Result<PathBuf, ExportError> {
-    let plain = |name: &str| {
-        !name.is_empty()
-            && name != "."
-            && name != ".."
-            && name.chars().all(|c| c.is_ascii_alphanumeric() || "-_.+".contains(c))
-    };
     let bad =
         || ExportError::BadSequence { index: id.frame as usize, sequence: id.sequence.clone() };
-    if !plain(&id.sequence) || !plain(split) {
+    if !is_plain_name(&id.sequence) || !is_plain_name(split) {
         return Err(bad());
     }
     Ok(match id.dataset {
@@ -54,7 +48,7 @@ pub fn relative_path(
                 .and_then(|n| n.to_str())
                 .and_then(|n| n.strip_suffix("_lidarseg.bin"))
                 .map_or_else(|| format!("{}-{:06}", id.sequence, id.frame), str::to_owned);
-            if !plain(&token) {
+            if !is_plain_name(&token) {
                 return Err(bad());
             }
             PathBuf::from("lidarseg").join(split).join(format!("{token}_lidarseg.bin"))

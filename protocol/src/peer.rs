@@ -266,6 +266,13 @@ pub fn heartbeat_period(lease_ms: u64) -> Duration {
     Duration::from_millis((lease_ms / 3).max(100))
 }
 
+/// An attempt's progress before its work reports any: `done` of `total`, no loss terms, what its
+/// heartbeats say until then.
+#[must_use]
+pub fn starting_progress(attempt: Attempt, done: u64, total: u64) -> Progress {
+    Progress { attempt, done, total, losses: Vec::new(), lr: 0.0, scans_per_s: 0.0 }
+}
+
 /// The heartbeat of an attempt: its last progress without loss terms (so nothing is recorded as
 /// a curve point), which renews the lease. Sent between steps that take longer than the lease
 /// (a slow device, the first step's kernel compilation, a paper-size step on a small node).

@@ -116,14 +116,8 @@ async fn train_attempt(client: &Client, a: Assignment, opts: &TrainerOptions) {
         Err(e) => return client.deliver(&failed(attempt, e.failure_kind(), e.to_string())).await,
     };
     let period = protocol::peer::heartbeat_period(a.lease_ms);
-    let starting = Progress {
-        attempt,
-        done: a.resume.map_or(0, |r| r.step),
-        total: a.spec.steps,
-        losses: Vec::new(),
-        lr: 0.0,
-        scans_per_s: 0.0,
-    };
+    let starting =
+        protocol::peer::starting_progress(attempt, a.resume.map_or(0, |r| r.step), a.spec.steps);
     let resume = match a.resume {
         None => None,
         Some(r) => match client

@@ -113,19 +113,10 @@ fn side(c: &Collected, g: &Group) -> Side {
     Side::new(name(c, g), values)
 }
 
-fn is(g: &Group, r: &Recipe) -> bool {
-    g.symmetric
-        && g.recipe.method == r.method
-        && (g.recipe.noise - r.noise).abs() < 1e-9
-        && g.recipe.polarmix == r.polarmix
-        && g.recipe.npn == r.npn
-        && g.recipe.branch == r.branch
-}
-
 /// The row of `method` at `noise` in the paper's recipe (Table II's rows).
 fn published(c: &Collected, method: Method, noise: f64) -> Option<&Group> {
     let r = Recipe::published(method, noise);
-    c.groups.iter().find(|g| is(g, &r))
+    c.groups.iter().find(|g| g.symmetric && g.recipe.same(&r))
 }
 
 /// The plain DGLSS rows (no PolarMix, no NPN), by increasing symmetric noise.

@@ -69,7 +69,7 @@ impl Recipe {
         Recipe { method, noise, polarmix: dune, npn: dune || method == Method::Npn, branch }
     }
 
-    fn same(&self, other: &Recipe) -> bool {
+    pub(crate) fn same(&self, other: &Recipe) -> bool {
         self.method == other.method
             && (self.noise - other.noise).abs() < 1e-9
             && self.polarmix == other.polarmix

@@ -20,8 +20,7 @@ use std::collections::{BTreeMap, HashMap};
 use std::io;
 use std::path::{Path, PathBuf};
 
-use evaluator::{Confusion, ScoringRule, means};
-use lidar::source::dataset_of;
+use evaluator::{Confusion, means};
 use protocol::run::Domain;
 use protocol::{CheckpointKind, Id, ValidationScore};
 
@@ -189,7 +188,7 @@ impl Mirror {
         let Some(target) = info.targets.get(m.target_index as usize).cloned() else { return };
         let count = info.targets.len();
         let Ok(confusion) = Confusion::from_wire(&m.confusion) else { return };
-        let miou = 100.0 * confusion.score(ScoringRule::of(dataset_of(&target))).miou;
+        let miou = 100.0 * confusion.score(crate::report::model::rule_of(&target)).miou;
         let kind = kind_name(m.checkpoint_kind);
         let step = self.steps.get(&(m.run, m.checkpoint_kind)).copied().unwrap_or(0);
         let mut values = vec![(format!("eval/{kind}/{}", target.name()), miou as f32)];
@@ -259,6 +258,7 @@ fn group(validation: &[(Id, ValidationScore)]) -> Vec<(Id, Vec<ValidationScore>)
 #[cfg(test)]
 mod tests {
     use super::*;
+    use evaluator::ScoringRule;
     use protocol::{CheckpointRef, ConfusionMatrix, Sha256};
 
     const SWEEP: &str = "
