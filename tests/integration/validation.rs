@@ -77,7 +77,7 @@ fn a_validated_run_keeps_and_reports_its_best_checkpoint() {
         .filter_map(|e| e.ok()?.file_name().into_string().ok())
         .collect();
     assert!(
-        charts.iter().any(|n| n.starts_with("val-1-") && n.ends_with("-seed0.png")),
+        charts.iter().any(|n| n.starts_with("val-1-") && n.ends_with(".png")),
         "no validation curve among {charts:?}"
     );
     assert!(log.contains("validated"), "the trainer logs each validation:\n{log}");

@@ -155,9 +155,9 @@ pub fn class_charts(c: &Collected) -> Vec<Chart> {
     out
 }
 
-/// Per run with a stored curve: its loss terms against step, and its learning rate; per run
-/// validated during training, its source-validation mIoU against step (the memorisation curve:
-/// with noisy labels it peaks and falls while the loss keeps falling).
+/// Per row with validated runs, their source-validation mIoU against step, one line per seed
+/// (the memorisation curve: with noisy labels it peaks and falls while the loss keeps falling);
+/// per run with a stored curve, its loss terms against step, and its learning rate.
 #[must_use]
 pub fn curve_charts(
     c: &Collected,
@@ -174,21 +174,28 @@ pub fn curve_charts(
     }
     let mut out = Vec::new();
     for (i, g) in c.groups.iter().enumerate() {
+        let seeds: Vec<Series> = g
+            .runs
+            .iter()
+            .filter_map(|r| {
+                let mut points = validated.get(&r.id)?.clone();
+                points.sort_by(|a, b| a.0.total_cmp(&b.0));
+                Some(Series { name: format!("seed {}", r.seed), points })
+            })
+            .collect();
+        if !seeds.is_empty() {
+            out.push(step_chart(
+                format!("val-{}-{}", i + 1, slug(&row_name(c, g))),
+                &format!("Source-validation mIoU ({} val) during training", c.source),
+                "Validation mIoU",
+                &row_name(c, g),
+                "mIoU (%)",
+                seeds,
+            ));
+        }
         for r in &g.runs {
             let who = format!("{} (seed {})", row_name(c, g), r.seed);
             let stem = format!("{}-{}-seed{}", i + 1, slug(&row_name(c, g)), r.seed);
-            if let Some(points) = validated.get_mut(&r.id) {
-                points.sort_by(|a, b| a.0.total_cmp(&b.0));
-                let name = format!("{} val mIoU", c.source);
-                out.push(step_chart(
-                    format!("val-{stem}"),
-                    "Source-validation mIoU during training",
-                    "Validation mIoU",
-                    &who,
-                    "mIoU (%)",
-                    vec![Series { name, points: points.clone() }],
-                ));
-            }
             let Some(points) = by_run.get_mut(&r.id) else { continue };
             points.sort_by_key(|p| p.step);
             let mut series: Vec<Series> = Vec::new();

@@ -20,14 +20,46 @@ use crate::scheduler::Snapshot;
 
 const AM: &str = "AM over all targets, % (per seed)";
 
-/// Every claim this sweep has the runs for, in the paper's order.
+/// Every claim this sweep has the runs for, in the paper's order. Rows are compared only with
+/// rows of the same setting (every key outside the recipe): a sweep whose rows differ in, say,
+/// the network gets the claims once per setting, each naming the keys that tell them apart.
 #[must_use]
 pub fn claims(c: &Collected, snapshot: &Snapshot) -> Vec<Claim> {
+    let mut settings: Vec<&[(&'static str, String)]> = Vec::new();
+    for g in &c.groups {
+        if !settings.contains(&g.setting.as_slice()) {
+            settings.push(&g.setting);
+        }
+    }
+    let differing: Vec<usize> = match settings.first() {
+        Some(first) => (0..first.len())
+            .filter(|&k| settings.iter().any(|s| s.get(k) != first.get(k)))
+            .collect(),
+        None => Vec::new(),
+    };
+    let mut out = Vec::new();
+    for setting in &settings {
+        let within = Collected {
+            groups: c.groups.iter().filter(|g| g.setting == *setting).cloned().collect(),
+            ..c.clone()
+        };
+        let named: Vec<String> =
+            differing.iter().map(|&k| format!("{} {}", setting[k].0, setting[k].1)).collect();
+        for mut claim in claims_within(&within, snapshot) {
+            claim.setting = named.join(", ");
+            out.push(claim);
+        }
+    }
+    out
+}
+
+/// The claims among rows of one setting.
+fn claims_within(c: &Collected, snapshot: &Snapshot) -> Vec<Claim> {
     let mut out = Vec::new();
     let mut push = |finding, source, metric, tests: Vec<Comparison>| {
         if !tests.is_empty() {
             let verdict = Verdict::all(&tests);
-            out.push(Claim { finding, source, metric, verdict, tests });
+            out.push(Claim { finding, source, metric, verdict, tests, setting: String::new() });
         }
     };
     let baseline = baseline_by_noise(c);

@@ -21,7 +21,7 @@ use serde::Serialize;
 
 use super::paper::{Recipe, letter_of};
 use crate::scheduler::{RunStatus, Snapshot};
-use spec::schema::{KEYS, values_of};
+use spec::schema::{KEYS, Key, values_of};
 use spec::{Column, Layout, Sweep};
 
 /// One of our target domains.
@@ -62,6 +62,9 @@ pub struct Group {
     pub recipe: Recipe,
     /// Whether the noise is the paper's kind (symmetric).
     pub symmetric: bool,
+    /// Every resolved key outside the recipe and the noise kind (model, schedule, data, loss
+    /// weights...), by name, as sweep files write it: rows are compared only within a setting.
+    pub setting: Vec<(&'static str, String)>,
     /// Its runs, in grid order.
     pub runs: Vec<RunScores>,
 }
@@ -174,6 +177,7 @@ pub fn collect(sweep: &Sweep, snapshot: &Snapshot) -> Collected {
                 branch: c.branch,
             },
             symmetric: run.spec.noise.kind == NoiseKind::Symmetric,
+            setting: setting_of(&values),
             runs: vec![scores],
         });
     }
@@ -187,6 +191,18 @@ pub fn collect(sweep: &Sweep, snapshot: &Snapshot) -> Collected {
         checkpoint: report.checkpoint,
         problems,
     }
+}
+
+/// The keys a [`Recipe`] or [`Group::symmetric`] already holds.
+const RECIPE_KEYS: [Key; 6] =
+    [Key::Method, Key::Polarmix, Key::Npn, Key::Branch, Key::NoiseKind, Key::NoiseRatio];
+
+/// Every other key's value, by name.
+fn setting_of(values: &spec::schema::Values) -> Vec<(&'static str, String)> {
+    KEYS.iter()
+        .filter(|def| !RECIPE_KEYS.contains(&def.key))
+        .map(|def| (def.name, def.show(values[def.key as usize])))
+        .collect()
 }
 
 /// The report's sentence on which checkpoint its scores are of.

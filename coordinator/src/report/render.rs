@@ -112,14 +112,7 @@ pub fn text(report: &Report) -> String {
     if !report.claims.is_empty() {
         let _ = writeln!(out, "\n{CLAIMS_HEADING}");
         for c in &report.claims {
-            let _ = writeln!(
-                out,
-                "  [{}] {} ({}; {})",
-                c.verdict.text(),
-                c.finding,
-                c.source,
-                c.metric
-            );
+            let _ = writeln!(out, "  [{}] {}", c.verdict.text(), c.title());
             for t in &c.tests {
                 let _ = writeln!(out, "      {}", test_line(t));
             }

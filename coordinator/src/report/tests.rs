@@ -286,13 +286,26 @@ fn training_curves_become_a_loss_chart_and_an_lr_chart_per_run() {
         out.iter().map(|c| c.name.as_str()).collect::<Vec<_>>(),
         ["curves-1-noise-ratio-0-method-dglss-seed1", "lr-1-noise-ratio-0-method-dglss-seed1"]
     );
-    // A validated run gets its validation curve too, in %, by step.
-    let val = |step, miou| (run, protocol::ValidationScore { step, miou });
-    let with = charts::curve_charts(&collected, &curves, &[val(20, 0.25), val(10, 0.5)]);
-    assert_eq!(with[0].name, "val-1-noise-ratio-0-method-dglss-seed1");
+    // A row with validated runs gets one validation chart, a line per validated seed, in %, by
+    // step, before the runs' own charts.
+    let val = |run, step, miou| (run, protocol::ValidationScore { step, miou });
+    let run0 = Id::from(runs[0].id);
+    let scores = [val(run, 20, 0.25), val(run0, 10, 0.125), val(run, 10, 0.5)];
+    let with = charts::curve_charts(&collected, &curves, &scores);
+    assert_eq!(
+        with.iter().map(|c| c.name.as_str()).collect::<Vec<_>>(),
+        [
+            "val-1-noise-ratio-0-method-dglss",
+            "curves-1-noise-ratio-0-method-dglss-seed1",
+            "lr-1-noise-ratio-0-method-dglss-seed1"
+        ]
+    );
     let charts::ChartKind::Line(v) = &with[0].kind else { panic!("a line chart") };
-    assert_eq!(v.series[0].points, [(10.0, 50.0), (20.0, 25.0)]);
-    assert_eq!(v.series[0].name, "synthetic-kitti val mIoU");
+    let names: Vec<&str> = v.series.iter().map(|s| s.name.as_str()).collect();
+    assert_eq!(names, ["seed 0", "seed 1"]);
+    assert_eq!(v.series[0].points, [(10.0, 12.5)]);
+    assert_eq!(v.series[1].points, [(10.0, 50.0), (20.0, 25.0)]);
+    assert!(with[0].caption.contains("synthetic-kitti val"), "{}", with[0].caption);
     let charts::ChartKind::Line(loss) = &out[0].kind else { panic!("a line chart") };
     assert_eq!(loss.series[0].name, "wce");
     // Sorted by step; the NaN of step 30 is left out of the losses but not of the lr.
@@ -572,4 +585,57 @@ fn the_papers_claims_are_tested_with_welchs_t_and_each_verdict_is_reached() {
     );
     let json: serde_json::Value = serde_json::from_str(&render::json(&report)).unwrap();
     assert_eq!(json["claims"][2]["verdict"], "does_not_hold");
+}
+
+#[test]
+fn claims_compare_rows_only_within_one_setting_and_name_what_tells_the_settings_apart() {
+    use super::claims::claims;
+    let dir = TempDir::new("claims-settings");
+    // Two networks, each at 0 and 50 % noise, and a DuNe row of the narrow one only.
+    let s = sweep(
+        "name: settings
+profile: smoke
+source: synthetic-kitti
+targets: [synthetic-kitti]
+axes:
+  - cases:
+      - {method: dglss, noise.ratio: 0.0, model.width: 0.25}
+      - {method: dglss, noise.ratio: 0.5, model.width: 0.25}
+      - {method: dglss, noise.ratio: 0.0, model.width: 0.5}
+      - {method: dglss, noise.ratio: 0.5, model.width: 0.5}
+      - {method: dune, noise.ratio: 0.5, polarmix: true, npn: true, branch: weak, model.width: 0.25}
+seeds: [0, 1]
+",
+    );
+    let classes: Vec<u8> = (1..=10).collect();
+    // Classes right: 2 + the row's position + the seed.
+    let k = |run: &Run| {
+        let wide = usize::from(run.spec.model.width > 0.3);
+        let row = match run.spec.method {
+            Method::Dune => 4,
+            _ => 2 * wide + usize::from(run.spec.noise.ratio > 0.0),
+        };
+        2 + row + run.spec.seed as usize
+    };
+    let snapshot = fixture(&dir, &s, |run, _| Some(matrix(&classes[..k(run)], 0)));
+    let found = claims(&model::collect(&s, &snapshot), &snapshot);
+    let seen: Vec<String> = found
+        .iter()
+        .map(|c| {
+            let pairs: Vec<String> =
+                c.tests.iter().map(|t| format!("{} > {}", t.a.name, t.b.name)).collect();
+            format!("{} [{}]: {}", c.source, c.setting, pairs.join("; "))
+        })
+        .collect();
+    assert_eq!(
+        seen,
+        [
+            "Table I [model.width 0.25]: noise.ratio 0, method dglss > noise.ratio 0.5, method dglss",
+            "Table II [model.width 0.25]: noise.ratio 0.5, method dune > noise.ratio 0.5, method dglss",
+            "Table I [model.width 0.5]: noise.ratio 0, method dglss > noise.ratio 0.5, method dglss",
+        ]
+    );
+    // Each side holds its own setting's runs: the wide 0 % row is row 2 (AM 10·(4 + seed) %).
+    assert_eq!(found[2].tests[0].a.values, [40.0, 50.0]);
+    assert!(found[2].title().ends_with(", among the rows with model.width 0.5"));
 }

@@ -99,6 +99,22 @@ pub struct Claim {
     pub verdict: Verdict,
     /// The comparisons.
     pub tests: Vec<Comparison>,
+    /// Where the sweep's rows differ in more than the recipe (model, steps, data...): the
+    /// settings of the rows this claim was tested among (`model.width 0.5, ...`), else empty.
+    #[serde(skip_serializing_if = "String::is_empty")]
+    pub setting: String,
+}
+
+impl Claim {
+    /// `finding (source; metric)`, with the setting where there is one.
+    #[must_use]
+    pub fn title(&self) -> String {
+        let mut out = format!("{} ({}; {})", self.finding, self.source, self.metric);
+        if !self.setting.is_empty() {
+            out += &format!(", among the rows with {}", self.setting);
+        }
+        out
+    }
 }
 
 /// How the claims were tested, for every view.
@@ -126,10 +142,7 @@ pub fn grid(claims: &[Claim]) -> (Vec<String>, Vec<Vec<String>>) {
     for c in claims {
         for (i, t) in c.tests.iter().enumerate() {
             let (claim, verdict) = if i == 0 {
-                (
-                    format!("{} ({}; {})", c.finding, c.source, c.metric),
-                    c.verdict.text().to_string(),
-                )
+                (c.title(), c.verdict.text().to_string())
             } else {
                 (String::new(), String::new())
             };
