@@ -177,6 +177,42 @@ pub struct ReportSpec {
     pub checkpoint: protocol::CheckpointKind,
 }
 
+/// Which trainers may train the sweep's runs (`train_on`): where a run trains is not part of
+/// what it is, so this is not in its id.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum TrainOn {
+    /// Any trainer (the default).
+    #[default]
+    Any,
+    /// Trainers on a GPU only (`--device vulkan:N`, `vulkan:auto` or a list of them).
+    Gpu,
+    /// Trainers on the CPU only.
+    Cpu,
+}
+
+impl TrainOn {
+    /// Every value, in the order of [`TrainOn::NAMES`].
+    pub const ALL: [TrainOn; 3] = [TrainOn::Any, TrainOn::Gpu, TrainOn::Cpu];
+    /// The spellings sweep files use.
+    pub const NAMES: [&'static str; 3] = ["any", "gpu", "cpu"];
+
+    /// How a sweep file spells it.
+    #[must_use]
+    pub fn name(self) -> &'static str {
+        Self::NAMES[self as usize]
+    }
+
+    /// Whether a trainer that computes on a GPU (`gpu`) or on the CPU (`!gpu`) may train.
+    #[must_use]
+    pub fn admits(self, gpu: bool) -> bool {
+        match self {
+            TrainOn::Any => true,
+            TrainOn::Gpu => gpu,
+            TrainOn::Cpu => !gpu,
+        }
+    }
+}
+
 /// One key set to one value, where the file says so.
 #[derive(Clone, Debug, PartialEq)]
 pub(crate) struct Setting {
@@ -304,6 +340,7 @@ pub(crate) struct SweepParts {
     pub(crate) overrides: Vec<Override>,
     pub(crate) seeds: Seeds,
     pub(crate) report: ReportSpec,
+    pub(crate) train_on: TrainOn,
     pub(crate) name_pos: Pos,
     /// Where `axes` is (or `name`, without axes): the run count's problems point here.
     pub(crate) axes_pos: Pos,
@@ -365,6 +402,12 @@ impl Sweep {
     #[must_use]
     pub fn report(&self) -> &ReportSpec {
         &self.parts.report
+    }
+
+    /// Which trainers may train the runs (`train_on`, default `any`).
+    #[must_use]
+    pub fn train_on(&self) -> TrainOn {
+        self.parts.train_on
     }
 
     /// Number of axes.

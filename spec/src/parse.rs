@@ -11,12 +11,22 @@ use super::diag::{Diags, Pos, suggestion};
 use super::schema::{self, Key, KeyDef, KeyType, Value, in_range};
 use super::yaml::{Kind, Node};
 use super::{
-    Axis, Case, Column, Cond, Layout, Op, Override, ReportSpec, Seeds, Setting, SweepParts,
+    Axis, Case, Column, Cond, Layout, Op, Override, ReportSpec, Seeds, Setting, SweepParts, TrainOn,
 };
 
 /// Top-level keys, in the order the docs present them.
-const TOP_KEYS: [&str; 9] =
-    ["name", "profile", "source", "targets", "base", "axes", "overrides", "seeds", "report"];
+const TOP_KEYS: [&str; 10] = [
+    "name",
+    "profile",
+    "source",
+    "targets",
+    "base",
+    "axes",
+    "overrides",
+    "seeds",
+    "report",
+    "train_on",
+];
 
 fn join(path: &str, key: &str) -> String {
     if path.is_empty() { key.to_owned() } else { format!("{path}.{key}") }
@@ -264,6 +274,17 @@ fn profile(node: &Node, diags: &mut Diags) -> Option<Profile> {
         Some(i) => Some(Profile::ALL[i]),
         None => {
             diags.error(node.pos, "profile", one_of("profile", name, Profile::NAMES));
+            None
+        }
+    }
+}
+
+fn train_on(node: &Node, diags: &mut Diags) -> Option<TrainOn> {
+    let name = string(node, "train_on", "`train_on`", diags)?;
+    match TrainOn::NAMES.iter().position(|n| *n == name) {
+        Some(i) => Some(TrainOn::ALL[i]),
+        None => {
+            diags.error(node.pos, "train_on", one_of("train_on", name, &TrainOn::NAMES));
             None
         }
     }
@@ -980,6 +1001,11 @@ pub(crate) fn sweep(root: &Node, diags: &mut Diags) -> Option<SweepParts> {
         }),
     };
 
+    let train_on = match find("train_on") {
+        Some((_, node)) => train_on(node, diags),
+        None => Some(TrainOn::Any),
+    };
+
     if diags.has_errors() {
         return None;
     }
@@ -993,6 +1019,7 @@ pub(crate) fn sweep(root: &Node, diags: &mut Diags) -> Option<SweepParts> {
         overrides,
         seeds: seeds?,
         report: report?,
+        train_on: train_on?,
         name_pos: find("name").map_or(Pos::new(1, 1), |(k, _)| k.pos),
         axes_pos: find("axes").or(find("name")).map_or(Pos::new(1, 1), |(k, _)| k.pos),
     })

@@ -1,6 +1,6 @@
 //! `--set KEY=VALUE` from the command line: the last word on a key, without editing the file.
 //!
-//! - A top-level key (`name`, `profile`, `source`, `targets`, `seeds`, `report`) or one key of
+//! - A top-level key (`name`, `profile`, `source`, `targets`, `seeds`, `report`, `train_on`) or one key of
 //!   the report block (`report.checkpoint=final`) replaces the file's value.
 //! - A run key (`noise.ratio=0.2`, `optimizer.lr=0.01`, a group as `noise={kind: pair, ratio:
 //!   0.2}`, or spelled `base.noise.ratio`) gives every run that value: it replaces the key in
@@ -18,7 +18,7 @@ use super::yaml::{self, Kind, Node};
 use super::{Axis, Setting, SweepParts};
 
 /// Top-level keys a set may replace.
-const TOP: [&str; 6] = ["name", "profile", "source", "targets", "seeds", "report"];
+const TOP: [&str; 7] = ["name", "profile", "source", "targets", "seeds", "report", "train_on"];
 /// Top-level keys that hold structure a one-line set cannot sensibly replace.
 const STRUCTURE: [&str; 3] = ["base", "axes", "overrides"];
 

@@ -102,6 +102,7 @@ fn top_level_sets_replace_the_files_values() {
     assert_eq!(s.report().layout, Layout::Table2);
     assert_eq!(s.report().checkpoint, protocol::CheckpointKind::Final);
     assert_eq!(s.targets().len(), 2);
+    assert_eq!(with(HEAD, &["train_on=cpu"]).train_on(), crate::TrainOn::Cpu);
 }
 
 #[test]

@@ -501,7 +501,7 @@ fn missing_and_unknown_top_level_keys() {
     assert_eq!(
         lines(&parse("nmae: x\ntargets: [synthetic-kitti]\n").unwrap_err()),
         [
-            "1:1: nmae: unknown key `nmae` (did you mean `name`?); a sweep file has name, profile, source, targets, base, axes, overrides, seeds, report",
+            "1:1: nmae: unknown key `nmae` (did you mean `name`?); a sweep file has name, profile, source, targets, base, axes, overrides, seeds, report, train_on",
             "1:1: name: missing `name`",
             "1:1: source: missing `source`",
         ]
@@ -607,6 +607,26 @@ fn unknown_enum_values_list_the_valid_ones() {
         "profile: big\n",
         &["4:10: profile: unknown profile `big`; expected one of: smoke, small, paper"],
     );
+    check(
+        "train_on: gpus\n",
+        &[
+            "4:11: train_on: unknown train_on `gpus`; expected one of: any, gpu, cpu (did you mean `gpu`?)",
+        ],
+    );
+}
+
+#[test]
+fn train_on_says_which_trainers_may_train_and_is_not_part_of_a_run() {
+    let text = "name: t\nsource: synthetic-kitti\ntargets: [synthetic-kitti]\n";
+    let any = parse(text).expect("valid");
+    assert_eq!(any.train_on(), crate::TrainOn::Any);
+    let gpu = parse(&format!("{text}train_on: gpu\n")).expect("valid");
+    assert_eq!(gpu.train_on(), crate::TrainOn::Gpu);
+    let ids = |s: &crate::Sweep| s.runs().map(|r| r.id).collect::<Vec<_>>();
+    assert_eq!(ids(&any), ids(&gpu), "where a run trains does not change what it is");
+    assert!(crate::TrainOn::Gpu.admits(true) && !crate::TrainOn::Gpu.admits(false));
+    assert!(crate::TrainOn::Cpu.admits(false) && !crate::TrainOn::Cpu.admits(true));
+    assert!(crate::TrainOn::Any.admits(true) && crate::TrainOn::Any.admits(false));
 }
 
 #[test]

@@ -268,6 +268,11 @@ fn usage_and_input_errors_exit_2_with_the_problem_named() {
             vec!["run", &smoke, "--device", "cpu,vulkan:1"],
             "--device vulkan:1: this binary was built",
         ),
+        (
+            vec!["run", &smoke, "--set", "train_on=gpu"],
+            "smoke.yaml trains on GPUs only (train_on: gpu), but the local trainers run on \
+             --device cpu",
+        ),
     ] {
         let output = run(&args);
         assert_eq!(output.status.code(), Some(2), "{args:?}: {}", stderr(&output));

@@ -442,6 +442,18 @@ pub fn run(args: RunArgs, verbose: Verbosity) -> Result<ExitCode> {
             unreadable.join("\n  ")
         )));
     }
+    // The same for a device the sweep does not train on (`train_on`).
+    let on_gpu = device != ComputeDevice::Cpu;
+    if local && args.listen.is_empty() && !sweep.train_on().admits(on_gpu) {
+        return Err(invalid(format!(
+            "{} trains on {} only (train_on: {}), but the local trainers run on --device {device}: \
+             give --device {}, or --listen and start `sweep peer` processes that do",
+            args.file.display(),
+            if on_gpu { "the CPU" } else { "GPUs" },
+            sweep.train_on().name(),
+            if on_gpu { "cpu" } else { "vulkan:N" },
+        )));
+    }
     // Who could reach the coordinator is settled before anything is written.
     let mut listen = args.listen.clone();
     let loopback = if local { Some(loopback_endpoint()?) } else { None };
@@ -500,6 +512,7 @@ pub fn run(args: RunArgs, verbose: Verbosity) -> Result<ExitCode> {
     let mut config = scheduler::Config::new(sweep.name(), coordinator_id());
     config.lease_ms = args.lease_ms;
     config.max_failures = args.max_failures;
+    config.train_on = sweep.train_on();
     let opts = ServeOptions {
         run_dir: run_dir.clone(),
         bus,

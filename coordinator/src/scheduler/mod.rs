@@ -56,12 +56,12 @@ use std::collections::{BTreeMap, BTreeSet, HashMap};
 
 use protocol::run::{Domain, RealDataset};
 use protocol::{
-    Assignment, Attempt, CheckpointKind, CheckpointRef, EvalResult, EvalTask, Id, Message,
+    Assignment, Attempt, CheckpointKind, CheckpointRef, Device, EvalResult, EvalTask, Id, Message,
     PeerHello, Refusal, RefusalKind, Role, RunFailed, RunFinished, Welcome, Work, WorkRequest,
 };
 use uuid::Uuid;
 
-use spec::Run;
+use spec::{Run, TrainOn};
 
 pub use record::{
     Action, AttemptOutcome, Event, Level, Record, RunStatus, Snapshot, StoredAttempt,
@@ -86,6 +86,8 @@ pub struct Config {
     pub backoff_max_ms: u64,
     /// What `Work::Idle` tells a peer to wait.
     pub idle_retry_ms: u64,
+    /// Which trainers may train (the sweep's `train_on`).
+    pub train_on: TrainOn,
 }
 
 impl Config {
@@ -101,6 +103,7 @@ impl Config {
             backoff_ms: 1_000,
             backoff_max_ms: 60_000,
             idle_retry_ms: 1_000,
+            train_on: TrainOn::Any,
         }
     }
 
@@ -289,6 +292,8 @@ impl RunSlot {
 #[derive(Clone, Debug)]
 struct Peer {
     role: Role,
+    /// Whether it computes on a GPU.
+    gpu: bool,
     datasets: Vec<RealDataset>,
     slots: u32,
     /// The work its running attempts hold.
@@ -301,6 +306,12 @@ impl Peer {
             Domain::Synthetic(_) => true,
             Domain::Real { dataset, .. } => self.datasets.contains(dataset),
         }
+    }
+
+    /// Whether it may do work `target` (`None`: training) on `domain`: it reads the domain, and
+    /// a trainer computes where the sweep's `train_on` allows.
+    fn can_do(&self, target: Option<u32>, domain: &Domain, train_on: TrainOn) -> bool {
+        self.can_read(domain) && (target.is_some() || train_on.admits(self.gpu))
     }
 }
 
@@ -578,8 +589,8 @@ impl Scheduler {
     }
 
     /// Says which pending work waits for a peer that can read its real dataset (none connected
-    /// can), once per role and dataset: otherwise a head node whose peers lack a dataset would
-    /// wait without a word.
+    /// can), or for a trainer on the device the sweep's `train_on` asks for, once per role and
+    /// need: otherwise a head node whose peers lack a dataset or a GPU would wait without a word.
     fn report_waiting(&mut self, out: &mut Vec<Action>) {
         let mut needs: BTreeMap<(&'static str, &'static str), usize> = BTreeMap::new();
         let trains = self.pending_train.iter().map(|&slot| WorkRef { slot, target: None });
@@ -594,7 +605,34 @@ impl Scheduler {
                 *needs.entry((role, dataset.name())).or_default() += 1;
             }
         }
+        // Runs no connected trainer may train where the sweep says they train.
+        let train_on = self.config.train_on;
+        if !self.pending_train.is_empty()
+            && !self.peers.values().any(|p| p.role == Role::Trainer && train_on.admits(p.gpu))
+        {
+            let n = self.pending_train.len();
+            if self.waiting.insert(("trainer", "train_on")) {
+                let (want, flag) = match train_on {
+                    TrainOn::Cpu => ("the CPU", "cpu`"),
+                    _ => ("a GPU", "vulkan:0` on a GPU node"),
+                };
+                log(
+                    out,
+                    Level::Warn,
+                    "waiting",
+                    format!(
+                        "{n} run(s) train on {want} only (train_on: {}), and no connected trainer \
+                         does: start `sweep peer --role trainer --device {flag}",
+                        train_on.name()
+                    ),
+                );
+            }
+            needs.insert(("trainer", "train_on"), n);
+        }
         for (&(role, dataset), n) in &needs {
+            if dataset == "train_on" {
+                continue;
+            }
             if self.waiting.insert((role, dataset)) {
                 let work = if role == "trainer" { "run(s)" } else { "evaluation(s)" };
                 log(
@@ -632,13 +670,31 @@ impl Scheduler {
                 hello.software
             ),
         );
+        let gpu = !matches!(hello.device, Device::Cpu);
+        if hello.role == Role::Trainer && !self.config.train_on.admits(gpu) {
+            log(
+                out,
+                Level::Warn,
+                "hello",
+                format!(
+                    "peer {} trains on {}, but this sweep trains on {} only (train_on: {}): it \
+                     gets no runs",
+                    hello.peer.short(),
+                    if gpu { "a GPU" } else { "the CPU" },
+                    if gpu { "the CPU" } else { "GPUs" },
+                    self.config.train_on.name()
+                ),
+            );
+        }
         let peer = self.peers.entry(hello.peer).or_insert_with(|| Peer {
             role: hello.role,
+            gpu,
             datasets: Vec::new(),
             slots: hello.slots,
             held: BTreeSet::new(),
         });
         peer.role = hello.role;
+        peer.gpu = gpu;
         peer.datasets = hello.datasets;
         peer.slots = hello.slots;
         out.push(Action::Reply(Message::Welcome(Welcome {
@@ -669,10 +725,11 @@ impl Scheduler {
         if peer.held.len() >= peer.slots as usize {
             return out.push(Action::Reply(Message::Work(idle)));
         }
+        let train_on = self.config.train_on;
         let ready = |s: &Scheduler, r: &WorkRef| {
             let run = &s.runs[r.slot];
             run.work(r.target).is_some_and(|w| w.not_before_ms <= now)
-                && run.domain(r.target).is_some_and(|d| peer.can_read(d))
+                && run.domain(r.target).is_some_and(|d| peer.can_do(r.target, d, train_on))
         };
         let pick = match peer.role {
             Role::Trainer => self
@@ -691,8 +748,10 @@ impl Scheduler {
     /// Whether anything this peer can do is still to do, or may come back (a run training
     /// elsewhere can fail and return to pending; one not trained yet will need evaluators).
     fn work_left_for(&self, peer: &Peer) -> bool {
-        let readable =
-            |r: &WorkRef| self.runs[r.slot].domain(r.target).is_some_and(|d| peer.can_read(d));
+        let train_on = self.config.train_on;
+        let readable = |r: &WorkRef| {
+            self.runs[r.slot].domain(r.target).is_some_and(|d| peer.can_do(r.target, d, train_on))
+        };
         let trains = self.pending_train.iter().map(|&slot| WorkRef { slot, target: None });
         match peer.role {
             Role::Trainer => trains

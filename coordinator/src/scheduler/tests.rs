@@ -6,7 +6,8 @@
 //! a real [`Store`] in a temporary folder, `restart` rebuilds the scheduler from that store, and
 //! every script ends with the store's integrity check.
 //!
-//! Commands: `hello PEER trainer|evaluator [slots=N] [datasets=a,b]`, `ask PEER [as=ROLE]`,
+//! Commands: `hello PEER trainer|evaluator [slots=N] [datasets=a,b] [device=cpu|gpuN]`,
+//! `ask PEER [as=ROLE]`,
 //! `progress W#N`, `ckpt W#N step=S`, `finish W#N step=S`, `fail W#N KIND`,
 //! `result W#N [scans=N] [classes=C] [target=T]`, `peer-gone PEER`, `tick`, `restart`, `counts`.
 //! A work `W` is `r<index>` (training) or `r<index>/t<target>`.
@@ -211,7 +212,7 @@ impl Harness {
     }
 
     fn peer_name(&self, id: Id) -> String {
-        ["a", "b", "c", "d", "e", "e1", "e2", "t1", "t2"]
+        ["a", "b", "c", "d", "e", "g", "e1", "e2", "t1", "t2"]
             .into_iter()
             .find(|n| peer_id(n) == id)
             .map_or_else(|| id.short(), str::to_string)
@@ -243,7 +244,10 @@ impl Harness {
             "hello" => Event::Hello(PeerHello {
                 peer: peer_id(args[0]),
                 role: role(args[1]),
-                device: Device::Cpu,
+                device: match opt("device") {
+                    None | Some("cpu") => Device::Cpu,
+                    Some(gpu) => Device::Wgpu(gpu.trim_start_matches("gpu").parse().expect("gpuN")),
+                },
                 cores: 2,
                 slots: opt("slots").map_or(1, |s| s.parse().expect("slots")),
                 datasets: opt("datasets")
@@ -346,6 +350,11 @@ fn config_of(line: &str) -> Config {
     let mut config = Config::new("script", Id(*Uuid::from_u128(7).as_bytes()));
     for word in line.split_whitespace() {
         let Some((key, value)) = word.split_once('=') else { continue };
+        if key == "train_on" {
+            let i = TrainOn::NAMES.iter().position(|n| *n == value).expect("train_on value");
+            config.train_on = TrainOn::ALL[i];
+            continue;
+        }
         let value: u64 = value.parse().expect("config value");
         match key {
             "lease" => config.lease_ms = value,
@@ -454,6 +463,7 @@ fn script_evaluation_tasks_per_target() {
 #[test]
 fn script_capabilities_and_slots() {
     check(include_str!("scripts/capabilities.txt"));
+    check(include_str!("scripts/train_on.txt"));
 }
 
 #[test]
@@ -774,6 +784,52 @@ fn random_schedule(seed: u64, runs: &[Run]) -> Vec<Action> {
     assert_eq!(after, recount(&restored), "seed {seed}: restored counts out of step");
     assert_eq!((before.done, before.failed), (after.done, after.failed), "seed {seed}");
     log
+}
+
+#[test]
+fn runs_that_train_on_gpus_only_say_so_while_no_gpu_trainer_is_connected() {
+    let runs = sweep_runs("synthetic-kitti", "synthetic-kitti", 2);
+    let mut config = Config::new("script", peer_id("coordinator"));
+    config.train_on = TrainOn::Gpu;
+    let mut s = Scheduler::new(config, runs);
+    let logs = |actions: Vec<Action>, kind: &str| -> Vec<String> {
+        actions
+            .into_iter()
+            .filter_map(|a| match a {
+                Action::Log { kind: k, text, .. } if k == kind => Some(text),
+                _ => None,
+            })
+            .collect()
+    };
+    let hello = |name: &str, device: Device| {
+        Event::Hello(PeerHello {
+            peer: peer_id(name),
+            role: Role::Trainer,
+            device,
+            cores: 2,
+            slots: 1,
+            datasets: Vec::new(),
+            software: "test".into(),
+        })
+    };
+    let cpu = s.step(0, hello("t-cpu", Device::Cpu));
+    assert!(
+        logs(cpu, "hello").iter().any(|t| t.ends_with(
+            "trains on the CPU, but this sweep trains on GPUs only (train_on: gpu): it gets no runs"
+        )),
+        "the CPU trainer is told why it gets nothing"
+    );
+    assert_eq!(
+        logs(s.tick(10_000), "waiting"),
+        ["2 run(s) train on a GPU only (train_on: gpu), and no connected trainer does: start \
+          `sweep peer --role trainer --device vulkan:0` on a GPU node"]
+    );
+    assert!(logs(s.tick(20_000), "waiting").is_empty(), "said once");
+    let gpu = s.step(21_000, hello("t-gpu", Device::Wgpu(0)));
+    assert!(logs(gpu, "hello").iter().all(|t| !t.contains("gets no runs")));
+    assert!(logs(s.tick(30_000), "waiting").is_empty(), "a GPU trainer is here now");
+    s.step(31_000, Event::PeerGone(peer_id("t-gpu")));
+    assert_eq!(logs(s.tick(40_000), "waiting").len(), 1, "said again once none is");
 }
 
 #[test]
