@@ -115,6 +115,29 @@ impl ClassWeightTable {
     }
 }
 
+impl ClassWeightTable {
+    /// Under symmetric noise at rate `eta` (a label flips to one of the other nine classes,
+    /// uniformly), the prediction that minimises L_wce's expected value for a voxel of each true
+    /// class: the expected loss `Σ_y w_y · P(y | c) · (−log p_y)` is least at `p_y ∝ w_y · P(y | c)`,
+    /// so its top class is `argmax_y w_y · P(y | c)` with `P(c | c) = 1 − η`, `P(y | c) = η / 9`.
+    /// Returns the pairs (true column, optimal column) where they differ: the classes a network
+    /// that fits the noisy labels under these weights is pulled off, whatever its capacity.
+    #[must_use]
+    pub fn noisy_optimum_flips(&self, eta: f64) -> Vec<(usize, usize)> {
+        let off = eta / (NUM_CLASSES - 1) as f64;
+        (0..NUM_CLASSES)
+            .filter_map(|c| {
+                let score = |y: usize| self.weights[y] * if y == c { 1.0 - eta } else { off };
+                // The first column of the highest score (ties keep the true class first).
+                let best = std::iter::once(c)
+                    .chain((0..NUM_CLASSES).filter(|&y| y != c))
+                    .fold(c, |b, y| if score(y) > score(b) { y } else { b });
+                (best != c).then_some((c, best))
+            })
+            .collect()
+    }
+}
+
 /// Per-voxel targets and per-voxel weights for [`weighted_cross_entropy`]: the target column
 /// (`label − 1`, 0 for ignored voxels) and the class weight (0 for ignored voxels).
 pub fn targets_and_weights(
@@ -181,6 +204,25 @@ mod tests {
         assert!((w[0] / w[1] - raw[0] / raw[1]).abs() < 1e-12);
         assert!((w[2] / w[0] - raw[2] / raw[0]).abs() < 1e-9);
         assert!((w.iter().sum::<f64>() - NUM_CLASSES as f64).abs() < 1e-9);
+    }
+
+    #[test]
+    fn symmetric_noise_pulls_common_classes_to_the_heaviest_weight_past_a_threshold() {
+        // The released KITTI table, by hand (ratios; its mean-1 scaling cancels): bicycle
+        // (column 1) weighs 85.76, drivable (6) 0.466, sidewalk (7) 0.690, terrain (8) 1.264,
+        // vegetation (9) 0.365. At η = 0.05 a noisy bicycle scores 0.05/9 · 85.76 = 0.476: above
+        // drivable's 0.95 · 0.466 = 0.443 and vegetation's 0.347, below sidewalk's 0.656.
+        let t = ClassWeightTable::dglss(RealDataset::SemanticKitti);
+        assert!(t.noisy_optimum_flips(0.0).is_empty() && t.noisy_optimum_flips(0.02).is_empty());
+        assert_eq!(t.noisy_optimum_flips(0.05), [(6, 1), (9, 1)]);
+        // η = 0.1: 0.953 beats sidewalk's 0.9 · 0.690 = 0.621 too, not terrain's 1.137.
+        assert_eq!(t.noisy_optimum_flips(0.1), [(6, 1), (7, 1), (9, 1)]);
+        // Equal weights never flip below η = 0.9 (1 − η > η / 9).
+        let flat = ClassWeightTable { origin: String::new(), counts: None, weights: [1.0; 10] };
+        assert!(
+            flat.noisy_optimum_flips(0.5).is_empty() && flat.noisy_optimum_flips(0.89).is_empty()
+        );
+        assert_eq!(flat.noisy_optimum_flips(0.95).len(), NUM_CLASSES);
     }
 
     #[test]
