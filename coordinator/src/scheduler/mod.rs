@@ -607,7 +607,8 @@ impl Scheduler {
         }
         // Runs no connected trainer may train where the sweep says they train.
         let train_on = self.config.train_on;
-        if !self.pending_train.is_empty()
+        if train_on != TrainOn::Any
+            && !self.pending_train.is_empty()
             && !self.peers.values().any(|p| p.role == Role::Trainer && train_on.admits(p.gpu))
         {
             let n = self.pending_train.len();

@@ -812,6 +812,10 @@ fn runs_that_train_on_gpus_only_say_so_while_no_gpu_trainer_is_connected() {
             software: "test".into(),
         })
     };
+    // With train_on: any, no trainer at all is no reason to warn about devices.
+    let any = sweep_runs("synthetic-kitti", "synthetic-kitti", 2);
+    let mut plain = Scheduler::new(Config::new("script", peer_id("coordinator")), any);
+    assert!(logs(plain.tick(10_000), "waiting").is_empty());
     let cpu = s.step(0, hello("t-cpu", Device::Cpu));
     assert!(
         logs(cpu, "hello").iter().any(|t| t.ends_with(
