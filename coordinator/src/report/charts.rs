@@ -53,13 +53,28 @@ fn target_tag(c: &Collected, t: usize) -> String {
     }
 }
 
-/// A row's name in legends: its label, or its group values.
+/// A row's name in legends: its label, or its group values; a label other rows share comes with
+/// the row's other group values (`MinkUNet14 w0.5, noise.ratio=0.5`).
 #[must_use]
 pub fn row_name(c: &Collected, g: &Group) -> String {
-    if !g.label.is_empty() {
-        return g.label.clone();
+    let values = |skip_label: bool| {
+        c.columns
+            .iter()
+            .zip(&g.values)
+            .filter(|(k, _)| !(skip_label && k.as_str() == "label"))
+            .map(|(k, v)| format!("{k}={v}"))
+            .collect::<Vec<_>>()
+    };
+    if g.label.is_empty() {
+        return values(false).join(", ");
     }
-    c.columns.iter().zip(&g.values).map(|(k, v)| format!("{k}={v}")).collect::<Vec<_>>().join(", ")
+    let shared = c.groups.iter().filter(|o| o.label == g.label).count() > 1;
+    let rest = values(true);
+    if shared && !rest.is_empty() {
+        format!("{}, {}", g.label, rest.join(", "))
+    } else {
+        g.label.clone()
+    }
 }
 
 /// Fig. 1: per target, a series per method (and the switches that vary within it) of mean mIoU

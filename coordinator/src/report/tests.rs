@@ -639,3 +639,25 @@ seeds: [0, 1]
     assert_eq!(found[2].tests[0].a.values, [40.0, 50.0]);
     assert!(found[2].title().ends_with(", among the rows with model.width 0.5"));
 }
+
+#[test]
+fn a_label_rows_share_is_told_apart_by_their_other_columns_in_chart_names() {
+    let dir = TempDir::new("row-names");
+    let s = sweep(
+        "name: rows
+profile: smoke
+source: synthetic-kitti
+targets: [synthetic-kitti]
+axes:
+  - cases:
+      - {label: net, noise.ratio: 0.0}
+      - {label: net, noise.ratio: 0.5}
+      - {label: alone, noise.ratio: 0.2}
+report: {layout: table2, columns: [label, noise.ratio]}
+",
+    );
+    let snapshot = fixture(&dir, &s, |_, _| None);
+    let c = model::collect(&s, &snapshot);
+    let names: Vec<String> = c.groups.iter().map(|g| charts::row_name(&c, g)).collect();
+    assert_eq!(names, ["net, noise.ratio=0", "net, noise.ratio=0.5", "alone"]);
+}
