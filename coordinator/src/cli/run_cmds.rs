@@ -699,6 +699,16 @@ async fn show_progress(
             // A heartbeat (no loss terms, no speed) renews a lease and says nothing new.
             Notice::Progress(p) if p.losses.is_empty() && p.scans_per_s == 0.0 => {}
             Notice::Progress(p) => {
+                // A newer attempt at the same work supersedes the earlier one (interrupted,
+                // fenced or failed): its bar and line go.
+                for old in superseded(bars.keys(), p.attempt) {
+                    if let Some(b) = bars.remove(&old) {
+                        b.finish_and_clear();
+                    }
+                }
+                for old in superseded(latest.active.keys(), p.attempt) {
+                    latest.active.remove(&old);
+                }
                 let bar = bars.entry(p.attempt).or_insert_with(|| {
                     let b = multi.add(ProgressBar::new(p.total));
                     b.set_style(attempt_style.clone());
@@ -742,6 +752,12 @@ async fn show_progress(
         b.finish_and_clear();
     }
     sweep_bar.finish();
+}
+
+/// The attempts among `shown` at the same work as `newer` but another number: those `newer`
+/// replaces on the screen.
+fn superseded<'a>(shown: impl Iterator<Item = &'a Attempt>, newer: Attempt) -> Vec<Attempt> {
+    shown.filter(|a| a.work == newer.work && a.number != newer.number).copied().collect()
 }
 
 fn counts_text(c: &Counts) -> String {
@@ -1036,5 +1052,14 @@ mod tests {
             "01:02:03 3/8 runs done, 1 training, 2 evaluating, 1 failed; aaaa 40/100 loss 2.000; \
              bbbb 3/10 eval"
         );
+    }
+
+    #[test]
+    fn a_newer_attempt_at_the_same_work_supersedes_the_shown_one() {
+        let at = |w: u8, number| Attempt { work: Id([w; 16]), number };
+        let shown = [at(1, 1), at(2, 1), at(1, 3)];
+        assert_eq!(superseded(shown.iter(), at(1, 2)), [at(1, 1), at(1, 3)]);
+        assert!(superseded(shown.iter(), at(2, 1)).is_empty(), "the same attempt stays");
+        assert!(superseded(shown.iter(), at(3, 1)).is_empty(), "other work stays");
     }
 }
