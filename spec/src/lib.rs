@@ -202,6 +202,16 @@ impl TrainOn {
         Self::NAMES[self as usize]
     }
 
+    /// Where it trains, in words: `any device`, `GPUs`, `the CPU`.
+    #[must_use]
+    pub fn words(self) -> &'static str {
+        match self {
+            TrainOn::Any => "any device",
+            TrainOn::Gpu => "GPUs",
+            TrainOn::Cpu => "the CPU",
+        }
+    }
+
     /// Whether a trainer that computes on a GPU (`gpu`) or on the CPU (`!gpu`) may train.
     #[must_use]
     pub fn admits(self, gpu: bool) -> bool {

@@ -268,23 +268,20 @@ pub(crate) fn settings(node: &Node, path: &str, place: Place, diags: &mut Diags)
     out
 }
 
-fn profile(node: &Node, diags: &mut Diags) -> Option<Profile> {
-    let name = string(node, "profile", "`profile`", diags)?;
-    match Profile::NAMES.iter().position(|n| *n == name) {
-        Some(i) => Some(Profile::ALL[i]),
+/// A top-level key whose value is one of `names` (`profile`, `train_on`): the matching one of
+/// `all`, or an error listing the names.
+fn top_level_enum<T: Copy>(
+    node: &Node,
+    key: &str,
+    names: &[&str],
+    all: &[T],
+    diags: &mut Diags,
+) -> Option<T> {
+    let name = string(node, key, &format!("`{key}`"), diags)?;
+    match names.iter().position(|n| *n == name) {
+        Some(i) => Some(all[i]),
         None => {
-            diags.error(node.pos, "profile", one_of("profile", name, Profile::NAMES));
-            None
-        }
-    }
-}
-
-fn train_on(node: &Node, diags: &mut Diags) -> Option<TrainOn> {
-    let name = string(node, "train_on", "`train_on`", diags)?;
-    match TrainOn::NAMES.iter().position(|n| *n == name) {
-        Some(i) => Some(TrainOn::ALL[i]),
-        None => {
-            diags.error(node.pos, "train_on", one_of("train_on", name, &TrainOn::NAMES));
+            diags.error(node.pos, key, one_of(key, name, names));
             None
         }
     }
@@ -948,7 +945,7 @@ pub(crate) fn sweep(root: &Node, diags: &mut Diags) -> Option<SweepParts> {
         Some(name.to_owned())
     });
     let profile = match find("profile") {
-        Some((_, node)) => profile(node, diags),
+        Some((_, node)) => top_level_enum(node, "profile", Profile::NAMES, Profile::ALL, diags),
         None => Some(Profile::Small),
     };
     let source_node = required("source", diags);
@@ -1002,7 +999,7 @@ pub(crate) fn sweep(root: &Node, diags: &mut Diags) -> Option<SweepParts> {
     };
 
     let train_on = match find("train_on") {
-        Some((_, node)) => train_on(node, diags),
+        Some((_, node)) => top_level_enum(node, "train_on", &TrainOn::NAMES, &TrainOn::ALL, diags),
         None => Some(TrainOn::Any),
     };
 

@@ -1,7 +1,7 @@
 //! `--set KEY=VALUE` from the command line: the last word on a key, without editing the file.
 //!
-//! - A top-level key (`name`, `profile`, `source`, `targets`, `seeds`, `report`, `train_on`) or one key of
-//!   the report block (`report.checkpoint=final`) replaces the file's value.
+//! - A top-level key (`name`, `profile`, `source`, `targets`, `seeds`, `report`, `train_on`) or
+//!   one key of the report block (`report.checkpoint=final`) replaces the file's value.
 //! - A run key (`noise.ratio=0.2`, `optimizer.lr=0.01`, a group as `noise={kind: pair, ratio:
 //!   0.2}`, or spelled `base.noise.ratio`) gives every run that value: it replaces the key in
 //!   `base` and takes it out of every axis and every override's `set`, so nothing varies it any

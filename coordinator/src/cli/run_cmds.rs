@@ -449,7 +449,7 @@ pub fn run(args: RunArgs, verbose: Verbosity) -> Result<ExitCode> {
             "{} trains on {} only (train_on: {}), but the local trainers run on --device {device}: \
              give --device {}, or --listen and start `sweep peer` processes that do",
             args.file.display(),
-            if on_gpu { "the CPU" } else { "GPUs" },
+            sweep.train_on().words(),
             sweep.train_on().name(),
             if on_gpu { "cpu" } else { "vulkan:N" },
         )));

@@ -189,6 +189,7 @@ pub fn curve_charts(
     }
     let mut out = Vec::new();
     for (i, g) in c.groups.iter().enumerate() {
+        let row = row_name(c, g);
         let seeds: Vec<Series> = g
             .runs
             .iter()
@@ -200,17 +201,17 @@ pub fn curve_charts(
             .collect();
         if !seeds.is_empty() {
             out.push(step_chart(
-                format!("val-{}-{}", i + 1, slug(&row_name(c, g))),
+                format!("val-{}-{}", i + 1, slug(&row)),
                 &format!("Source-validation mIoU ({} val) during training", c.source),
                 "Validation mIoU",
-                &row_name(c, g),
+                &row,
                 "mIoU (%)",
                 seeds,
             ));
         }
         for r in &g.runs {
-            let who = format!("{} (seed {})", row_name(c, g), r.seed);
-            let stem = format!("{}-{}-seed{}", i + 1, slug(&row_name(c, g)), r.seed);
+            let who = format!("{row} (seed {})", r.seed);
+            let stem = format!("{}-{}-seed{}", i + 1, slug(&row), r.seed);
             let Some(points) = by_run.get_mut(&r.id) else { continue };
             points.sort_by_key(|p| p.step);
             let mut series: Vec<Series> = Vec::new();

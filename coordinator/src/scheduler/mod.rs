@@ -288,6 +288,9 @@ impl RunSlot {
     }
 }
 
+/// The `waiting` entry of training runs that no connected trainer's device may take.
+const DEVICE_NEED: (&str, &str) = ("trainer", "train_on");
+
 /// A peer that said hello.
 #[derive(Clone, Debug)]
 struct Peer {
@@ -607,12 +610,12 @@ impl Scheduler {
         }
         // Runs no connected trainer may train where the sweep says they train.
         let train_on = self.config.train_on;
-        if train_on != TrainOn::Any
+        let device_waits = train_on != TrainOn::Any
             && !self.pending_train.is_empty()
-            && !self.peers.values().any(|p| p.role == Role::Trainer && train_on.admits(p.gpu))
-        {
+            && !self.peers.values().any(|p| p.role == Role::Trainer && train_on.admits(p.gpu));
+        if device_waits {
             let n = self.pending_train.len();
-            if self.waiting.insert(("trainer", "train_on")) {
+            if self.waiting.insert(DEVICE_NEED) {
                 let (want, flag) = match train_on {
                     TrainOn::Cpu => ("the CPU", "cpu`"),
                     _ => ("a GPU", "vulkan:0` on a GPU node"),
@@ -628,12 +631,8 @@ impl Scheduler {
                     ),
                 );
             }
-            needs.insert(("trainer", "train_on"), n);
         }
         for (&(role, dataset), n) in &needs {
-            if dataset == "train_on" {
-                continue;
-            }
             if self.waiting.insert((role, dataset)) {
                 let work = if role == "trainer" { "run(s)" } else { "evaluation(s)" };
                 log(
@@ -648,7 +647,8 @@ impl Scheduler {
                 );
             }
         }
-        self.waiting.retain(|group| needs.contains_key(group));
+        self.waiting
+            .retain(|group| needs.contains_key(group) || (device_waits && *group == DEVICE_NEED));
     }
 
     fn hello(&mut self, hello: PeerHello, out: &mut Vec<Action>) {
@@ -682,7 +682,7 @@ impl Scheduler {
                      gets no runs",
                     hello.peer.short(),
                     if gpu { "a GPU" } else { "the CPU" },
-                    if gpu { "the CPU" } else { "GPUs" },
+                    self.config.train_on.words(),
                     self.config.train_on.name()
                 ),
             );

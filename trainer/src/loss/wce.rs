@@ -128,10 +128,8 @@ impl ClassWeightTable {
         (0..NUM_CLASSES)
             .filter_map(|c| {
                 let score = |y: usize| self.weights[y] * if y == c { 1.0 - eta } else { off };
-                // The first column of the highest score (ties keep the true class first).
-                let best = std::iter::once(c)
-                    .chain((0..NUM_CLASSES).filter(|&y| y != c))
-                    .fold(c, |b, y| if score(y) > score(b) { y } else { b });
+                // The highest score; a tie keeps the true class (the fold starts from it).
+                let best = (0..NUM_CLASSES).fold(c, |b, y| if score(y) > score(b) { y } else { b });
                 (best != c).then_some((c, best))
             })
             .collect()
