@@ -46,7 +46,7 @@ use lidar::voxel::{VoxelConfig, voxelize};
 use lidar::{Dataset, IGNORE, NUM_CLASSES};
 use serde_json::{Value, json};
 use trainer::model::maps::{STEM_KERNEL, UNET_DEPTH};
-use trainer::model::{Depth, MinkUNetConfig, NetMaps};
+use trainer::model::{Depth, MinkUNet, MinkUNetConfig, NetMaps};
 use trainer::sparse::{DeviceMap, SparseError, sparse_conv, sparse_conv_composed};
 
 /// The allocator of `sweep` itself (`trainer::alloc`).
@@ -339,6 +339,13 @@ fn conv_bench(coords: &[Coord], dir: &Path, repeat: usize) -> Result<Value, Benc
     Ok(json!({ "voxels": n, "pairs": pairs, "cases": cases }))
 }
 
+/// Runs one timed step; never inlined, so that a profile (`bench/step_profile.sh`) can count
+/// the samples of the timed steps alone, without the set-up and the warm-up step.
+#[inline(never)]
+fn timed_step<A, R>(step: &mut impl FnMut(A) -> R, arg: A) -> R {
+    step(arg)
+}
+
 /// One size's training steps: forward + loss, backward, SGD step, each timed.
 fn step_bench(
     name: &str,
@@ -371,10 +378,9 @@ fn step_bench(
         .with_momentum(Some(MomentumConfig { momentum: 0.9, dampening: 0.0, nesterov: false }))
         .with_weight_decay(Some(WeightDecayConfig::new(1e-4)))
         .init();
-    let (mut fwd, mut bwd, mut opt, mut total, mut losses) =
-        (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (mut fwd, mut bwd, mut opt, mut total) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let (cpu, origin) = (cpu_clock(), Instant::now());
-    for i in 0..=repeat {
+    let mut step = |net: MinkUNet| -> Result<_, BenchError> {
         let t0 = now(cpu, origin);
         let input = maps.input(Tensor::ones([n, 1], &device))?;
         let logits = net.forward(input, &maps)?.logits.into_feats();
@@ -383,16 +389,22 @@ fn step_bench(
         let t1 = now(cpu, origin);
         let grads = GradientsParams::from_grads(loss.backward(), &net);
         let t2 = now(cpu, origin);
-        net = optim.step(LR, net, grads);
+        let net = optim.step(LR, net, grads);
         let t3 = now(cpu, origin);
+        Ok((net, [t1 - t0, t2 - t1, t3 - t2, t3 - t0], value))
+    };
+    // Step 0 is the warm-up.
+    let (warm, _, value) = step(net)?;
+    let mut losses = vec![value];
+    net = warm;
+    for _ in 0..repeat {
+        let (next, [f, b, o, t], value) = timed_step(&mut step, net)?;
+        net = next;
         losses.push(value);
-        // Step 0 is the warm-up.
-        if i > 0 {
-            fwd.push(t1 - t0);
-            bwd.push(t2 - t1);
-            opt.push(t3 - t2);
-            total.push(t3 - t0);
-        }
+        fwd.push(f);
+        bwd.push(b);
+        opt.push(o);
+        total.push(t);
     }
     eprintln!(
         "step {name} ({:?}, width {}): {:.3} s (forward {:.3}, backward {:.3}, sgd {:.3}); \

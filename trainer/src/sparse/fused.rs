@@ -385,6 +385,10 @@ mod tests {
             ([300, 900], 8, false, true, (16, 8)),
             ([800, 800], 27, true, false, (12, 12)),
             ([5, 7], 27, false, false, (3, 2)),
+            // The compile-time row widths 32, 48 and 64, and products big enough for the GEMM
+            // to split over threads.
+            ([3000, 3000], 27, true, true, (64, 48)),
+            ([2500, 1200], 8, false, true, (32, 64)),
         ];
         for (n, kv, identity, ascending, (cin, cout)) in cases {
             let m = random_map(&mut rng, n, kv, identity, ascending);

@@ -1,10 +1,15 @@
 //! The fused sparse convolution on flex's raw storage: per kernel offset, gather the offset's
-//! rows into one reused contiguous buffer, one GEMM (flex's `gemm`-backed matmul on that
-//! buffer and a zero-copy view of `W_k`), and a scatter-add straight into the output slice.
+//! rows into one reused contiguous buffer, one GEMM (the `gemm` crate flex's matmul calls, with
+//! the same arguments) into a second reused buffer, and a scatter-add straight into the output
+//! slice; `dL/dW_k` is written by its GEMM straight into its block of the gradient.
 //!
 //! Against the same sum written over burn primitives (`select`, `matmul`, `select_assign`) this
 //! drops a fresh gathered tensor per offset and the primitives' index checks and conversions;
-//! the backward gathers `g`'s rows once per offset for both `dL/dx` and `dL/dW_k`.
+//! against flex's matmul it drops a fresh, zeroed product per offset (zeroing those took about
+//! a tenth of a profiled run: the kernel clearing fresh pages, and `memset`). The backward
+//! gathers `g`'s rows once per offset for both `dL/dx` and `dL/dW_k`. Row copies and sums run
+//! at a compile-time width for the layer widths MinkUNet has, so a narrow row is a few moves
+//! rather than a `memcpy` call.
 //!
 //! Threads: gathers split the buffer into row blocks; scatters split the destination into row
 //! ranges, each owning the pairs whose destination falls inside it (the data layer lists each
@@ -13,9 +18,8 @@
 //! write the same row, so there is no race and the sums do not depend on the thread count.
 
 use burn::backend::flex::FlexTensor;
-use burn::backend::ops::FloatTensorOps;
 use burn::backend::tensor::FloatTensor;
-use burn::backend::{DType, Element, Flex, Shape, TensorData, TensorMetadata};
+use burn::backend::{DType, Element, Flex, TensorData, TensorMetadata};
 use rayon::prelude::*;
 
 /// Rows below which a gather or scatter runs on the calling thread (fork cost beats the work).
@@ -24,25 +28,26 @@ const PAR_MIN_ROWS: usize = 512;
 /// Row block of a parallel gather.
 const GATHER_BLOCK: usize = 256;
 
+/// `m·n·k` from which a GEMM runs on rayon's pool: flex's own threshold for its matmul, so that
+/// the products split over threads exactly as they did through it.
+const GEMM_PAR_MIN: usize = 192 * 192 * 192;
+
 /// The element types the raw kernels run on; other dtypes take the primitive-op path.
 pub(super) trait Real:
     Copy + Default + Send + Sync + std::ops::AddAssign + Element + 'static
 {
+    /// The multiplicative identity (GEMM's factor on the product).
+    const ONE: Self;
     /// The view of a contiguous tensor's elements.
     fn view(t: &FlexTensor) -> &[Self];
-    /// The elements of a uniquely owned, contiguous tensor at offset 0, for writing.
-    fn view_mut(t: &mut FlexTensor) -> &mut [Self];
 }
 
 macro_rules! real {
     ($t:ty) => {
         impl Real for $t {
+            const ONE: Self = 1.0;
             fn view(t: &FlexTensor) -> &[Self] {
                 t.as_slice::<$t>().expect("a contiguous tensor of this dtype")
-            }
-            fn view_mut(t: &mut FlexTensor) -> &mut [Self] {
-                let n = t.shape().num_elements();
-                &mut t.storage_mut::<$t>()[..n]
             }
         }
     };
@@ -101,63 +106,156 @@ fn contiguous(t: FlexTensor) -> FlexTensor {
     if t.is_contiguous() { t } else { t.to_contiguous() }
 }
 
-/// `t` contiguous, at offset 0 and uniquely owned: safe to write through [`Real::view_mut`].
-fn owned(t: FlexTensor) -> FlexTensor {
-    if t.is_contiguous() && t.layout().start_offset() == 0 && t.is_unique() {
-        t
-    } else {
-        FlexTensor::from_data(t.into_data())
-    }
-}
-
-fn zeros<E: Real>(shape: [usize; 2]) -> FlexTensor {
-    FlexTensor::zeros(Shape::new(shape), E::dtype())
-}
-
-/// `W_k` as a `[C_in, C_out]` view of the contiguous `[K, C_in, C_out]` weight.
-fn kernel(weight: &FlexTensor, k: usize) -> FlexTensor {
-    let s = weight.shape();
-    weight.narrow(0, k, 1).reshape(Shape::new([s[1], s[2]]))
-}
-
-fn matmul(a: FlexTensor, b: FlexTensor) -> FlexTensor {
-    Flex::float_matmul(a, b)
-}
-
-/// A reused `[rows, C]` gather buffer: filled in place, lent to the GEMM as a view.
-struct Buffer {
-    t: FlexTensor,
+/// A matrix over a slice: element `(r, c)` at `r · rs + c · cs`.
+#[derive(Clone, Copy)]
+struct Mat<'a, E> {
+    data: &'a [E],
+    rows: usize,
     cols: usize,
+    rs: usize,
+    cs: usize,
 }
 
-impl Buffer {
-    fn new<E: Real>(rows: usize, cols: usize) -> Self {
-        Buffer { t: zeros::<E>([rows.max(1), cols]), cols }
+impl<'a, E> Mat<'a, E> {
+    /// The row-major `rows × cols` matrix at the start of `data`.
+    fn row_major(data: &'a [E], rows: usize, cols: usize) -> Self {
+        Mat { data, rows, cols, rs: cols, cs: 1 }
     }
 
-    /// Gathers `src`'s rows `idx` into the buffer's first `idx.len()` rows.
-    fn gather<E: Real>(&mut self, src: &[E], idx: &[usize]) {
-        let c = self.cols;
-        // The views lent out earlier are dropped: the storage is ours again, no copy.
-        let dst = &mut E::view_mut(&mut self.t)[..idx.len() * c];
-        let copy = |dst: &mut [E], idx: &[usize]| {
-            for (d, &r) in dst.chunks_exact_mut(c).zip(idx) {
-                d.copy_from_slice(&src[r * c..(r + 1) * c]);
+    /// The transpose, sharing the elements.
+    fn t(self) -> Self {
+        Mat { rows: self.cols, cols: self.rows, rs: self.cs, cs: self.rs, ..self }
+    }
+
+    /// Whether every element lies inside `data` (what makes the GEMM's reads sound).
+    fn in_bounds(&self) -> bool {
+        self.rows == 0
+            || self.cols == 0
+            || (self.rows - 1) * self.rs + (self.cols - 1) * self.cs < self.data.len()
+    }
+}
+
+/// `dst = a · b`, `dst` row-major `[a.rows, b.cols]`, overwritten (never read).
+///
+/// The crate's only unsafe call outside the allocator: `gemm` takes raw pointers and strides;
+/// the checks below are what it would otherwise trust.
+#[allow(unsafe_code)]
+fn gemm<E: Real>(dst: &mut [E], a: Mat<'_, E>, b: Mat<'_, E>) {
+    let (m, k, n) = (a.rows, a.cols, b.cols);
+    assert!(
+        b.rows == k && dst.len() == m * n,
+        "gemm: shapes {m}×{k} · {}×{n} into {}",
+        b.rows,
+        dst.len()
+    );
+    assert!(a.in_bounds() && b.in_bounds(), "gemm: a view reaches past its slice");
+    if k == 0 {
+        dst.fill(E::default());
+        return;
+    }
+    if m == 0 || n == 0 {
+        return;
+    }
+    let parallelism = if m * n * k >= GEMM_PAR_MIN {
+        gemm::Parallelism::Rayon(0)
+    } else {
+        gemm::Parallelism::None
+    };
+    let s = |v: usize| v as isize;
+    // SAFETY: the shapes are checked above; every element of `a` and `b` lies inside its slice
+    // (`in_bounds`), `dst` holds exactly `m · n` elements at row stride `n`, and `dst` is a
+    // `&mut` borrow, so it aliases neither input. `read_dst` is false: `dst` is only written.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            1,
+            s(n),
+            false,
+            a.data.as_ptr(),
+            s(a.cs),
+            s(a.rs),
+            b.data.as_ptr(),
+            s(b.cs),
+            s(b.rs),
+            E::default(),
+            E::ONE,
+            false,
+            false,
+            false,
+            parallelism,
+        );
+    }
+}
+
+/// Runs `$f::<E, W>` at the compile-time width `W` equal to `$c` when it is one of MinkUNet's
+/// common row widths (widths 0.25–1 of its 8–256 channels), else `$dynamic`.
+macro_rules! at_width {
+    ($c:expr, $f:ident, ($($arg:expr),*), $dynamic:expr) => {
+        match $c {
+            8 => $f::<E, 8>($($arg),*),
+            16 => $f::<E, 16>($($arg),*),
+            24 => $f::<E, 24>($($arg),*),
+            32 => $f::<E, 32>($($arg),*),
+            48 => $f::<E, 48>($($arg),*),
+            64 => $f::<E, 64>($($arg),*),
+            _ => $dynamic,
+        }
+    };
+}
+
+/// `dst` row `j` = `src` row `idx[j]`, rows of `c` elements.
+fn copy_rows<E: Real>(dst: &mut [E], src: &[E], idx: &[usize], c: usize) {
+    at_width!(c, copy_rows_at, (dst, src, idx), {
+        for (d, &r) in dst.chunks_exact_mut(c).zip(idx) {
+            d.copy_from_slice(&src[r * c..(r + 1) * c]);
+        }
+    })
+}
+
+fn copy_rows_at<E: Real, const W: usize>(dst: &mut [E], src: &[E], idx: &[usize]) {
+    for (d, &r) in dst.chunks_exact_mut(W).zip(idx) {
+        let s: &[E; W] = src[r * W..(r + 1) * W].try_into().expect("a row");
+        d.copy_from_slice(s);
+    }
+}
+
+/// `dst` row `idx[p] - base` += `src` row `p`, rows of `c` elements.
+fn add_rows<E: Real>(dst: &mut [E], base: usize, idx: &[usize], src: &[E], c: usize) {
+    at_width!(c, add_rows_at, (dst, base, idx, src), {
+        for (s, &r) in src.chunks_exact(c).zip(idx) {
+            let d = &mut dst[(r - base) * c..(r - base + 1) * c];
+            for (a, &b) in d.iter_mut().zip(s) {
+                *a += b;
             }
-        };
-        if parallel(idx.len()) {
-            dst.par_chunks_mut(GATHER_BLOCK * c)
-                .zip(idx.par_chunks(GATHER_BLOCK))
-                .for_each(|(d, i)| copy(d, i));
-        } else {
-            copy(dst, idx);
+        }
+    })
+}
+
+fn add_rows_at<E: Real, const W: usize>(dst: &mut [E], base: usize, idx: &[usize], src: &[E]) {
+    for (s, &r) in src.chunks_exact(W).zip(idx) {
+        let d: &mut [E; W] =
+            (&mut dst[(r - base) * W..(r - base + 1) * W]).try_into().expect("a row");
+        for (a, &b) in d.iter_mut().zip(s) {
+            *a += b;
         }
     }
+}
 
-    /// The first `rows` rows as a tensor sharing the buffer.
-    fn view(&self, rows: usize) -> FlexTensor {
-        self.t.narrow(0, 0, rows)
+/// Gathers `src`'s rows `idx` (`c` columns) into the first `idx.len()` rows of `buf`, and
+/// returns them.
+fn gather<'b, E: Real>(buf: &'b mut [E], src: &[E], idx: &[usize], c: usize) -> &'b [E] {
+    let dst = &mut buf[..idx.len() * c];
+    if parallel(idx.len()) {
+        dst.par_chunks_mut(GATHER_BLOCK * c)
+            .zip(idx.par_chunks(GATHER_BLOCK))
+            .for_each(|(d, i)| copy_rows(d, src, i, c));
+    } else {
+        copy_rows(dst, src, idx, c);
     }
+    dst
 }
 
 fn parallel(rows: usize) -> bool {
@@ -166,17 +264,9 @@ fn parallel(rows: usize) -> bool {
 
 /// `dst[idx[p]] += src[p]` for every row `p` of `src` (`c` columns).
 fn scatter_add<E: Real>(dst: &mut [E], c: usize, idx: &[usize], src: &[E]) {
-    let add = |dst: &mut [E], base: usize, idx: &[usize], src: &[E]| {
-        for (s, &r) in src.chunks_exact(c).zip(idx) {
-            let d = &mut dst[(r - base) * c..(r - base + 1) * c];
-            for (a, &b) in d.iter_mut().zip(s) {
-                *a += b;
-            }
-        }
-    };
     let threads = rayon::current_num_threads();
     if !parallel(idx.len()) || !idx.is_sorted() {
-        return add(dst, 0, idx, src);
+        return add_rows(dst, 0, idx, src, c);
     }
     // Destination row ranges of about equal pair counts; each range's pairs are one run.
     let parts = threads * 4;
@@ -196,8 +286,13 @@ fn scatter_add<E: Real>(dst: &mut [E], c: usize, idx: &[usize], src: &[E]) {
         jobs.push((head, w[0], a..b));
     }
     jobs.into_par_iter().for_each(|(d, base, p)| {
-        add(d, base, &idx[p.clone()], &src[p.start * c..p.end * c]);
+        add_rows(d, base, &idx[p.clone()], &src[p.start * c..p.end * c], c);
     });
+}
+
+/// A `[rows, cols]` flex tensor owning `data`.
+fn tensor<E: Real>(data: Vec<E>, rows: usize, cols: usize) -> FlexTensor {
+    FlexTensor::from_data(TensorData::new(data, [rows, cols]))
 }
 
 /// The forward: `out = x · W_identity + Σ_k scatter_add(out_k, x[in_k] · W_k)`.
@@ -210,18 +305,21 @@ pub(super) fn forward<E: Real>(
     let x = contiguous(x);
     let weight = contiguous(weight);
     let (cin, cout) = (weight.shape()[1], weight.shape()[2]);
-    let mut out = match map.identity {
-        Some(k) => owned(matmul(x.clone(), kernel(&weight, k))),
-        None => zeros::<E>([num_outputs, cout]),
-    };
-    let xs = E::view(&x);
-    let mut buf = Buffer::new::<E>(map.max_len(), cin);
-    for (k, i, o) in map.iter() {
-        buf.gather(xs, i);
-        let y = matmul(buf.view(i.len()), kernel(&weight, k));
-        scatter_add(E::view_mut(&mut out), cout, o, E::view(&y));
+    let (xs, ws) = (E::view(&x), E::view(&weight));
+    let w = |k: usize| Mat::row_major(&ws[k * cin * cout..(k + 1) * cin * cout], cin, cout);
+    let mut out = vec![E::default(); num_outputs * cout];
+    if let Some(k) = map.identity {
+        gemm(&mut out, Mat::row_major(xs, x.shape()[0], cin), w(k));
     }
-    out
+    let rows = map.max_len();
+    let (mut xbuf, mut ybuf) = (vec![E::default(); rows * cin], vec![E::default(); rows * cout]);
+    for (k, i, o) in map.iter() {
+        let xk = gather(&mut xbuf, xs, i, cin);
+        let y = &mut ybuf[..i.len() * cout];
+        gemm(y, Mat::row_major(xk, i.len(), cin), w(k));
+        scatter_add(&mut out, cout, o, y);
+    }
+    tensor(out, num_outputs, cout)
 }
 
 /// The backward for `g = dL/d out`: `(dL/dx, dL/dW)`, each only when wanted.
@@ -237,33 +335,111 @@ pub(super) fn backward<E: Real>(
     let weight = contiguous(weight);
     let g = contiguous(g);
     let (kv, cin, cout) = (weight.shape()[0], weight.shape()[1], weight.shape()[2]);
-    let n_in = x.shape()[0];
-    let kt = |k: usize| kernel(&weight, k).transpose(0, 1);
-    let mut gx = want_x.then(|| match map.identity {
-        Some(k) => owned(matmul(g.clone(), kt(k))),
-        None => zeros::<E>([n_in, cin]),
-    });
-    let mut gw = want_w.then(|| vec![E::default(); kv * cin * cout]);
+    let (n_in, n_out) = (x.shape()[0], g.shape()[0]);
+    let (xs, gs, ws) = (E::view(&x), E::view(&g), E::view(&weight));
     let block = cin * cout;
-    if let (Some(k), Some(gw)) = (map.identity, gw.as_mut()) {
-        let d = matmul(x.transpose(0, 1), g.clone());
-        gw[k * block..(k + 1) * block].copy_from_slice(E::view(&d));
-    }
-    let (xs, gs) = (E::view(&x), E::view(&g));
-    let mut gbuf = Buffer::new::<E>(map.max_len(), cout);
-    let mut xbuf = Buffer::new::<E>(if want_w { map.max_len() } else { 0 }, cin);
-    for (k, i, o) in map.iter() {
-        gbuf.gather(gs, o);
+    let w = |k: usize| Mat::row_major(&ws[k * block..(k + 1) * block], cin, cout);
+    let mut gx = want_x.then(|| vec![E::default(); n_in * cin]);
+    let mut gw = want_w.then(|| vec![E::default(); kv * block]);
+    if let Some(k) = map.identity {
+        let gm = Mat::row_major(gs, n_out, cout);
         if let Some(gx) = gx.as_mut() {
-            let d = matmul(gbuf.view(o.len()), kt(k));
-            scatter_add(E::view_mut(gx), cin, i, E::view(&d));
+            gemm(gx, gm, w(k).t());
         }
         if let Some(gw) = gw.as_mut() {
-            xbuf.gather(xs, i);
-            let d = matmul(xbuf.view(i.len()).transpose(0, 1), gbuf.view(o.len()));
-            gw[k * block..(k + 1) * block].copy_from_slice(E::view(&d));
+            gemm(&mut gw[k * block..(k + 1) * block], Mat::row_major(xs, n_in, cin).t(), gm);
         }
     }
-    let gw = gw.map(|v| FlexTensor::from_data(TensorData::new(v, [kv, cin, cout])));
-    (gx, gw)
+    let rows = map.max_len();
+    let mut gbuf = vec![E::default(); rows * cout];
+    let mut dbuf = vec![E::default(); if want_x { rows * cin } else { 0 }];
+    let mut xbuf = vec![E::default(); if want_w { rows * cin } else { 0 }];
+    for (k, i, o) in map.iter() {
+        let n = o.len();
+        let gk = Mat::row_major(gather(&mut gbuf, gs, o, cout), n, cout);
+        if let Some(gx) = gx.as_mut() {
+            let d = &mut dbuf[..n * cin];
+            gemm(d, gk, w(k).t());
+            scatter_add(gx, cin, i, d);
+        }
+        if let Some(gw) = gw.as_mut() {
+            let xk = Mat::row_major(gather(&mut xbuf, xs, i, cin), n, cin);
+            gemm(&mut gw[k * block..(k + 1) * block], xk.t(), gk);
+        }
+    }
+    (
+        gx.map(|v| tensor(v, n_in, cin)),
+        gw.map(|v| FlexTensor::from_data(TensorData::new(v, [kv, cin, cout]))),
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `a · b` by the definition.
+    fn naive(a: Mat<'_, f64>, b: Mat<'_, f64>) -> Vec<f64> {
+        let at = |m: &Mat<'_, f64>, r: usize, c: usize| m.data[r * m.rs + c * m.cs];
+        let mut out = vec![0.0; a.rows * b.cols];
+        for r in 0..a.rows {
+            for c in 0..b.cols {
+                out[r * b.cols + c] = (0..a.cols).map(|j| at(&a, r, j) * at(&b, j, c)).sum();
+            }
+        }
+        out
+    }
+
+    /// The strided GEMM equals the definition for plain and transposed views (exact: small
+    /// integers), overwrites what `dst` held, and gives zeros for an empty inner dimension.
+    #[test]
+    fn gemm_of_plain_and_transposed_views_equals_the_definition() {
+        let a: Vec<f64> = (0..12).map(|v| f64::from(v % 5) - 2.0).collect();
+        let b: Vec<f64> = (0..20).map(|v| f64::from(v % 7) - 3.0).collect();
+        let cases = [
+            (Mat::row_major(&a, 3, 4), Mat::row_major(&b, 4, 5)),
+            (Mat::row_major(&a, 4, 3).t(), Mat::row_major(&b, 5, 4).t()),
+            (Mat::row_major(&a, 3, 4), Mat::row_major(&b, 5, 4).t()),
+        ];
+        for (x, y) in cases {
+            let mut dst = vec![99.0; x.rows * y.cols];
+            gemm(&mut dst, x, y);
+            assert_eq!(dst, naive(x, y));
+        }
+        let mut dst = vec![7.0; 6];
+        gemm(&mut dst, Mat::row_major(&a[..0], 2, 0), Mat::row_major(&b[..0], 0, 3));
+        assert_eq!(dst, vec![0.0; 6]);
+        assert!(Mat::row_major(&a[..5], 1, 5).t().in_bounds());
+        assert!(!Mat::row_major(&a[..5], 2, 3).in_bounds());
+    }
+
+    /// A view that reaches past its slice is refused before the unchecked GEMM reads it.
+    #[test]
+    #[should_panic(expected = "reaches past its slice")]
+    fn gemm_refuses_a_view_past_its_slice() {
+        let a = vec![1.0f64; 5];
+        let mut dst = vec![0.0; 6];
+        gemm(&mut dst, Mat::row_major(&a, 2, 3), Mat::row_major(&a[..3], 3, 3));
+    }
+
+    /// Rows copied and added at every compile-time width and at a run-time one agree with
+    /// plain indexing.
+    #[test]
+    fn row_copies_and_sums_at_fixed_and_runtime_widths() {
+        for c in [3, 8, 16, 24, 32, 48, 64, 96] {
+            let src: Vec<f32> = (0..10 * c).map(|v| v as f32).collect();
+            let idx = [7, 0, 9, 3];
+            let mut dst = vec![0.0f32; idx.len() * c];
+            copy_rows(&mut dst, &src, &idx, c);
+            for (j, &r) in idx.iter().enumerate() {
+                assert_eq!(dst[j * c..(j + 1) * c], src[r * c..(r + 1) * c], "copy, width {c}");
+            }
+            let mut sum = src.clone();
+            add_rows(&mut sum, 0, &idx, &dst, c);
+            for r in 0..10 {
+                let k = if idx.contains(&r) { 2.0 } else { 1.0 };
+                let want: Vec<f32> = src[r * c..(r + 1) * c].iter().map(|v| v * k).collect();
+                assert_eq!(sum[r * c..(r + 1) * c], want[..], "add, width {c}, row {r}");
+            }
+        }
+    }
 }
