@@ -140,8 +140,9 @@ pub struct Options {
 }
 
 /// Reads the store in `dir`, builds the sweep's report and writes, under `out`: report.md,
-/// report.csv, report.json, one SVG and one PNG per chart, the Fig. 3 PNGs when asked, and
-/// report.html.
+/// report.csv, report.json, one SVG and one PNG per chart, the Fig. 3 PNGs when asked,
+/// report.html, and the list of those files ([`MANIFEST`]); files an earlier report there wrote
+/// and this one does not are removed.
 pub fn generate(
     dir: &Path,
     sweep: &Sweep,
@@ -199,7 +200,47 @@ pub fn generate(
     }
     let page = page(&report, &charts, &svgs, &figures, &figure_notes);
     put("report.html".into(), html::render(&page).as_bytes())?;
+    replace_manifest(out, &files)?;
     Ok(Generated { report, files })
+}
+
+/// The file in a report's folder that lists, one name a line, the files the report wrote.
+pub const MANIFEST: &str = "report.files";
+
+/// Removes the files the folder's previous report wrote (its [`MANIFEST`]) that this one did not
+/// write again — the charts of a row or run that is gone — and records this report's files.
+/// Only plain names of report files in that folder are removed, never a file the report did not
+/// write: a user's own PNG beside the report stays.
+fn replace_manifest(out: &Path, written: &[PathBuf]) -> Result<(), ReportError> {
+    let path = out.join(MANIFEST);
+    let write_err = |path: &Path| {
+        let path = path.to_owned();
+        move |source| ReportError::Write { path, source }
+    };
+    let earlier = match std::fs::read_to_string(&path) {
+        Ok(text) => text,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => String::new(),
+        Err(source) => return Err(ReportError::Write { path, source }),
+    };
+    let names: Vec<&str> =
+        written.iter().filter_map(|p| p.file_name().and_then(|n| n.to_str())).collect();
+    for stale in earlier.lines().filter(|n| is_report_file(n) && !names.contains(n)) {
+        let file = out.join(stale);
+        match std::fs::remove_file(&file) {
+            Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(write_err(&file)(e)),
+            _ => {}
+        }
+    }
+    let mut list = names.join("\n");
+    list.push('\n');
+    std::fs::write(&path, list).map_err(write_err(&path))
+}
+
+/// Whether `name` is a file name a report writes: no folder part, one of its extensions.
+fn is_report_file(name: &str) -> bool {
+    let plain = !name.is_empty() && !name.contains(['/', '\\']) && !name.starts_with('.');
+    let ext = Path::new(name).extension().and_then(|e| e.to_str());
+    plain && matches!(ext, Some("md" | "csv" | "json" | "html" | "svg" | "png"))
 }
 
 /// Every chart of a report: Fig. 1, per-class bars, training and validation curves.

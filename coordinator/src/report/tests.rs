@@ -367,6 +367,35 @@ fn generate_writes_every_file_and_load_sweep_names_what_is_missing() {
     assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
 }
 
+/// A report written again into the same folder removes the files the earlier one wrote and this
+/// one does not (listed in `report.files`), and nothing else: not a user's own PNG there, not a
+/// listed name outside the folder.
+#[test]
+fn a_new_report_removes_only_the_stale_files_of_the_earlier_one() {
+    let dir = TempDir::new("report");
+    let s = sweep(&format!("name: m\n{HEAD}base: {{method: dglss}}\n"));
+    fixture(&dir, &s, |_, _| Some(matrix(&[1], 0)));
+    let out = dir.path().join("report");
+    std::fs::create_dir_all(&out).expect("out");
+    let outside = dir.path().join("escape.png");
+    for f in [out.join("val-gone-K.png"), out.join("mine.png"), outside.clone()] {
+        std::fs::write(f, b"x").expect("write");
+    }
+    let listed = "report.md\nval-gone-K.png\n../escape.png\n/etc/hostname\n";
+    std::fs::write(out.join(super::MANIFEST), listed).expect("manifest");
+    let generated = generate(dir.path(), &s, &out, super::Options::default()).expect("report");
+    assert!(!out.join("val-gone-K.png").exists(), "the stale chart is removed");
+    assert!(out.join("mine.png").exists() && outside.exists(), "files it never wrote stay");
+    assert!(out.join("report.md").exists(), "a file written again stays");
+    let manifest = std::fs::read_to_string(out.join(super::MANIFEST)).expect("manifest");
+    let names: Vec<&str> = manifest.lines().collect();
+    assert_eq!(names.len(), generated.files.len());
+    for f in &generated.files {
+        let name = f.file_name().and_then(|n| n.to_str()).expect("a name");
+        assert!(names.contains(&name), "{name} listed in {names:?}");
+    }
+}
+
 #[test]
 fn figures_name_what_is_missing_instead_of_failing() {
     let dir = TempDir::new("report");
