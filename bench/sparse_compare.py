@@ -388,7 +388,7 @@ def step_bench(sp, size, rust_step, repeat):
 STATS = {"median": statistics.median, "min": min}
 
 
-def report(stat, args, rust, peaks, conv_rows, step_rows, maps_rows):
+def report(stat, args, rust, peaks, conv_rows, step_rows, maps_rows, gemm_rows):
     """Prints the conv, step and map tables with `stat` (median or min) of each sample list."""
     pick = STATS[stat]
     print()
@@ -417,6 +417,12 @@ def report(stat, args, rust, peaks, conv_rows, step_rows, maps_rows):
     for t, sz, name, ok, *parts in step_rows:
         st, fw, bw, sg = (pick(p) for p in parts)
         print(f"{t:>3} {sz:<6} {name:<7} {'ok' if ok else 'DIFF':<6} {st:>7.3f} {fw:>8.3f} {bw:>7.3f} {sg:>6.3f} {st / rust_step[(t, sz)]:>8.2f}")
+    for t, sz, flops in gemm_rows:
+        at_peak = flops / (peaks[t] * 1e9)
+        print(
+            f"rust step's GEMMs ({t} thread(s), {sz}): {flops / 1e9:.2f} GFLOP; at the dense peak they would take {at_peak:.3f} s, "
+            f"{100 * at_peak / rust_step[(t, sz)]:.0f} % of the step"
+        )
     for t, rust_maps, down, every in maps_rows:
         print(
             f"kernel maps, not in the step times ({t} thread(s)): Rust all maps {1e3 * rust_maps:.1f} ms (one build); spconv all maps "
@@ -466,7 +472,7 @@ def main():
     sp, why = (None, "disabled by --no-spconv") if args.no_spconv else make_spconv()
     if sp is None:
         print(f"spconv: {why}")
-    conv_rows, step_rows, maps_rows, peaks = [], [], [], {}
+    conv_rows, step_rows, maps_rows, gemm_rows, peaks = [], [], [], [], {}
     for t in args.threads:
         rust = run_rust(args, t)
         torch.set_num_threads(t)
@@ -477,6 +483,8 @@ def main():
             rs = rust["step"][size]
             s = lambda k: rs[k]["samples_s"]  # noqa: E731
             step_rows.append((t, size, "rust", True, s("step"), s("forward_loss"), s("backward"), s("sgd")))
+            if "gemm_flops" in rs:
+                gemm_rows.append((t, size, rs["gemm_flops"]))
             if sp is not None and t in args.spconv_threads:
                 repeat = args.paper_repeat if size == "paper" else args.step_repeat
                 ok, *times, _losses = step_bench(sp, size, rs, repeat)
@@ -487,7 +495,7 @@ def main():
             maps_rows.append((t, rust["step"][args.sizes[0]]["maps_build_s"], down, every))
 
     for stat in args.stats:
-        report(stat, args, rust, peaks, conv_rows, step_rows, maps_rows)
+        report(stat, args, rust, peaks, conv_rows, step_rows, maps_rows, gemm_rows)
     load_end = ", ".join(f"{x:.2f}" for x in os.getloadavg())
     print(f"load average at the start {load}, at the end {load_end}")
     keys_conv = ["threads", "channels", "impl", "ok", "forward_s", "forward_backward_s", "flops_forward"]
@@ -504,6 +512,7 @@ def main():
         "conv": [dict(zip(keys_conv, r)) for r in conv_rows],
         "step": [dict(zip(keys_step, r)) for r in step_rows],
         "maps": [dict(zip(keys_maps, r)) for r in maps_rows],
+        "rust_step_gemm_flops": [dict(zip(["threads", "size", "flops"], r)) for r in gemm_rows],
     }
     args.json.write_text(json.dumps(record, indent=1))
     print(f"wrote {args.json}")

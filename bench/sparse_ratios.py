@@ -91,12 +91,22 @@ def main(paths):
             step[k].append(v)
         for k, v in seconds(r).items():
             secs[k].append((v,))
+    gemm = defaultdict(list)
+    for _, r in runs:
+        peaks = r["dense_sgemm_peak_gflops"]
+        rust = {(s["threads"], s["size"]): statistics.median(s["step_s"]) for s in r["step"] if s["impl"] == "rust"}
+        for g in r.get("rust_step_gemm_flops", []):
+            key = (g["threads"], g["size"])
+            at_peak = g["flops"] / (peaks[str(g["threads"])] * 1e9)
+            gemm[(*key, "rust")].append((at_peak / rust[key],))
     n = len(runs)
     table("One 3^3 layer: time over Rust fused's (median of the runs' medians; above 1: Rust is faster)",
           f"{'threads channels impl':<22} {'fwd / fwd+bwd':<20} each run", conv, n)
     table("Training step: time over Rust's (median of the runs' medians; above 1: Rust is faster)",
           f"{'threads size impl':<22} {'step / fwd / bwd':<20} each run", step, n)
     table("Training step: seconds (median of the runs' medians)", f"{'threads size impl':<22} {'s':<20} each run", secs, n)
+    if gemm:
+        table("Rust step's GEMMs at the run's dense SGEMM peak, as a share of the step", f"{'threads size impl':<22} {'share':<20} each run", gemm, n)
 
 
 if __name__ == "__main__":

@@ -339,6 +339,38 @@ fn conv_bench(coords: &[Coord], dir: &Path, repeat: usize) -> Result<Value, Benc
     Ok(json!({ "voxels": n, "pairs": pairs, "cases": cases }))
 }
 
+/// Floating-point operations of one training step's GEMMs (a multiply-add is 2): each
+/// convolution's forward `2·pairs·C_in·C_out` over its kernel map (1×1×1 convs and the head over
+/// their voxels), the same again for `dL/dW`, and again for `dL/dx` except at the stem, whose
+/// input needs no gradient. With the dense SGEMM peak this gives the step's GEMM time at peak.
+fn step_gemm_flops(net: &MinkUNet, maps: &lidar::kernel_map::UNetMaps) -> f64 {
+    let conv = |c: &trainer::sparse::SparseConv, pairs: usize| {
+        let [_, cin, cout] = c.dims();
+        2.0 * (pairs * cin * cout) as f64
+    };
+    let voxels = |level: usize| maps.coords[level].len();
+    let stage = |s: &trainer::model::minkunet::Stage, level: usize| -> f64 {
+        let pairs = maps.subm[level].num_pairs();
+        s.blocks
+            .iter()
+            .map(|b| {
+                let proj = b.proj.as_ref().map_or(0.0, |p| conv(&p.conv, voxels(level)));
+                conv(&b.a.conv, pairs) + conv(&b.b.conv, pairs) + proj
+            })
+            .sum()
+    };
+    let depth = maps.down.len();
+    let mut forward = conv(&net.head, voxels(0));
+    for l in 0..depth {
+        forward +=
+            conv(&net.down[l].conv, maps.down[l].num_pairs()) + stage(&net.encoder[l], l + 1);
+        let up = depth - 1 - l;
+        forward += conv(&net.up[l].conv, maps.up[up].num_pairs()) + stage(&net.decoder[l], up);
+    }
+    let stem = conv(&net.stem.conv, maps.stem.num_pairs());
+    3.0 * forward + 2.0 * stem
+}
+
 /// Runs one timed step; never inlined, so that a profile (`bench/step_profile.sh`) can count
 /// the samples of the timed steps alone, without the set-up and the warm-up step.
 #[inline(never)]
@@ -362,6 +394,7 @@ fn step_bench(
     let maps = NetMaps::new(&host_maps, &device);
     let mut net = cfg.init(&device)?;
     let params = burn::module::Module::num_params(&net);
+    let gemm_flops = step_gemm_flops(&net, &host_maps);
     // Cross-entropy over the labelled voxels (label c → column c − 1), as PyTorch's
     // `ignore_index` does.
     let (rows, cols): (Vec<i32>, Vec<i64>) = labels
@@ -408,13 +441,14 @@ fn step_bench(
     }
     eprintln!(
         "step {name} ({:?}, width {}): {:.3} s (forward {:.3}, backward {:.3}, sgd {:.3}); \
-         losses {losses:?}",
+         GEMMs {:.2} GFLOP a step; losses {losses:?}",
         cfg.depth,
         cfg.width,
         median(&total),
         median(&fwd),
         median(&bwd),
-        median(&opt)
+        median(&opt),
+        gemm_flops * 1e-9
     );
     Ok(json!({
         "depth": format!("{:?}", cfg.depth),
@@ -424,6 +458,7 @@ fn step_bench(
         "level_voxels": host_maps.coords.iter().map(Vec::len).collect::<Vec<_>>(),
         "params_and_bn_stats": params,
         "maps_build_s": maps_s,
+        "gemm_flops": gemm_flops,
         "repeat": repeat,
         "step": timing(&total),
         "forward_loss": timing(&fwd),
