@@ -392,7 +392,7 @@ fn step_bench(
     let host_maps = unet_maps(coords, UNET_DEPTH, STEM_KERNEL)?;
     let maps_s = began.elapsed().as_secs_f64();
     let maps = NetMaps::new(&host_maps, &device);
-    let mut net = cfg.init(&device)?;
+    let net = cfg.init(&device)?;
     let params = burn::module::Module::num_params(&net);
     let gemm_flops = step_gemm_flops(&net, &host_maps);
     // Cross-entropy over the labelled voxels (label c → column c − 1), as PyTorch's
@@ -427,9 +427,8 @@ fn step_bench(
         Ok((net, [t1 - t0, t2 - t1, t3 - t2, t3 - t0], value))
     };
     // Step 0 is the warm-up.
-    let (warm, _, value) = step(net)?;
+    let (mut net, _, value) = step(net)?;
     let mut losses = vec![value];
-    net = warm;
     for _ in 0..repeat {
         let (next, [f, b, o, t], value) = timed_step(&mut step, net)?;
         net = next;

@@ -213,27 +213,23 @@ pub const MANIFEST: &str = "report.files";
 /// write: a user's own PNG beside the report stays.
 fn replace_manifest(out: &Path, written: &[PathBuf]) -> Result<(), ReportError> {
     let path = out.join(MANIFEST);
-    let write_err = |path: &Path| {
-        let path = path.to_owned();
-        move |source| ReportError::Write { path, source }
-    };
+    let failed = |path: PathBuf| move |source| ReportError::Write { path, source };
     let earlier = match std::fs::read_to_string(&path) {
-        Ok(text) => text,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => String::new(),
-        Err(source) => return Err(ReportError::Write { path, source }),
+        read => read.map_err(failed(path.clone()))?,
     };
     let names: Vec<&str> =
         written.iter().filter_map(|p| p.file_name().and_then(|n| n.to_str())).collect();
     for stale in earlier.lines().filter(|n| is_report_file(n) && !names.contains(n)) {
         let file = out.join(stale);
         match std::fs::remove_file(&file) {
-            Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(write_err(&file)(e)),
-            _ => {}
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            removed => removed.map_err(failed(file))?,
         }
     }
     let mut list = names.join("\n");
     list.push('\n');
-    std::fs::write(&path, list).map_err(write_err(&path))
+    std::fs::write(&path, list).map_err(failed(path))
 }
 
 /// Whether `name` is a file name a report writes: no folder part, one of its extensions.

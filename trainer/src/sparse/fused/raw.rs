@@ -190,58 +190,47 @@ fn gemm<E: Real>(dst: &mut [E], a: Mat<'_, E>, b: Mat<'_, E>) {
     }
 }
 
-/// Runs `$f::<E, W>` at the compile-time width `W` equal to `$c` when it is one of MinkUNet's
-/// common row widths (widths 0.25–1 of its 8–256 channels), else `$dynamic`.
+/// `$body(c)` with `c` a constant when `$c` is one of MinkUNet's common row widths (widths
+/// 0.25–1 of its 8–256 channels): `$body` is inlined, so each arm's loops run at a
+/// compile-time width (a narrow row is a few moves, not a `memcpy` call); other widths run it as
+/// it is.
 macro_rules! at_width {
-    ($c:expr, $f:ident, ($($arg:expr),*), $dynamic:expr) => {
+    ($c:expr, $body:expr) => {
         match $c {
-            8 => $f::<E, 8>($($arg),*),
-            16 => $f::<E, 16>($($arg),*),
-            24 => $f::<E, 24>($($arg),*),
-            32 => $f::<E, 32>($($arg),*),
-            48 => $f::<E, 48>($($arg),*),
-            64 => $f::<E, 64>($($arg),*),
-            _ => $dynamic,
+            8 => $body(8),
+            16 => $body(16),
+            24 => $body(24),
+            32 => $body(32),
+            48 => $body(48),
+            64 => $body(64),
+            c => $body(c),
         }
     };
 }
 
 /// `dst` row `j` = `src` row `idx[j]`, rows of `c` elements.
 fn copy_rows<E: Real>(dst: &mut [E], src: &[E], idx: &[usize], c: usize) {
-    at_width!(c, copy_rows_at, (dst, src, idx), {
+    #[inline(always)]
+    fn rows<E: Real>(dst: &mut [E], src: &[E], idx: &[usize], c: usize) {
         for (d, &r) in dst.chunks_exact_mut(c).zip(idx) {
             d.copy_from_slice(&src[r * c..(r + 1) * c]);
         }
-    })
-}
-
-fn copy_rows_at<E: Real, const W: usize>(dst: &mut [E], src: &[E], idx: &[usize]) {
-    for (d, &r) in dst.chunks_exact_mut(W).zip(idx) {
-        let s: &[E; W] = src[r * W..(r + 1) * W].try_into().expect("a row");
-        d.copy_from_slice(s);
     }
+    at_width!(c, |c| rows(dst, src, idx, c))
 }
 
 /// `dst` row `idx[p] - base` += `src` row `p`, rows of `c` elements.
 fn add_rows<E: Real>(dst: &mut [E], base: usize, idx: &[usize], src: &[E], c: usize) {
-    at_width!(c, add_rows_at, (dst, base, idx, src), {
+    #[inline(always)]
+    fn rows<E: Real>(dst: &mut [E], base: usize, idx: &[usize], src: &[E], c: usize) {
         for (s, &r) in src.chunks_exact(c).zip(idx) {
             let d = &mut dst[(r - base) * c..(r - base + 1) * c];
             for (a, &b) in d.iter_mut().zip(s) {
                 *a += b;
             }
         }
-    })
-}
-
-fn add_rows_at<E: Real, const W: usize>(dst: &mut [E], base: usize, idx: &[usize], src: &[E]) {
-    for (s, &r) in src.chunks_exact(W).zip(idx) {
-        let d: &mut [E; W] =
-            (&mut dst[(r - base) * W..(r - base + 1) * W]).try_into().expect("a row");
-        for (a, &b) in d.iter_mut().zip(s) {
-            *a += b;
-        }
     }
+    at_width!(c, |c| rows(dst, base, idx, src, c))
 }
 
 /// Gathers `src`'s rows `idx` (`c` columns) into the first `idx.len()` rows of `buf`, and
