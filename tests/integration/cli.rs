@@ -263,6 +263,25 @@ fn usage_and_input_errors_exit_2_with_the_problem_named() {
             vec!["peer", "--role", "trainer", "--namespace", "x", "--device", "cpu,vulkan:1"],
             "--device vulkan:1: this binary was built without GPU support",
         ),
+        (
+            vec!["peer", "--role", "trainer", "--namespace", "x", "--gpus", "all"],
+            "--gpus all: this binary was built without GPU support",
+        ),
+        (vec!["peer", "--role", "trainer", "--namespace", "x", "--gpus", "2"], "expected `all`"),
+        (
+            vec![
+                "peer",
+                "--role",
+                "trainer",
+                "--namespace",
+                "x",
+                "--gpus",
+                "all",
+                "--device",
+                "cpu",
+            ],
+            "cannot be used with",
+        ),
         (vec!["run", &smoke, "--device", "cpu,cpu"], "cpu is listed twice"),
         (
             vec!["run", &smoke, "--device", "cpu,vulkan:1"],

@@ -27,6 +27,9 @@
 //! a layer sample is then the mean of as many calls as last about 200 ms), for runs on a shared,
 //! overloaded box. The clock used is recorded in the JSON.
 //!
+//! Device: the training steps run on `--device` (default `cpu`; a GPU with a GPU build, where the
+//! sparse ops are the composed ones); the layer benchmark is always the CPU's.
+//!
 //! Run: `RAYON_NUM_THREADS=1 cargo run --release -p trainer --example bench_step -- --out
 //! bench/out/step.rust.t1.json` (`--help` lists the options).
 
@@ -45,6 +48,7 @@ use lidar::synth::{Domain, generate};
 use lidar::voxel::{VoxelConfig, voxelize};
 use lidar::{Dataset, IGNORE, NUM_CLASSES};
 use serde_json::{Value, json};
+use trainer::device::ComputeDevice;
 use trainer::model::maps::{STEM_KERNEL, UNET_DEPTH};
 use trainer::model::{Depth, MinkUNet, MinkUNetConfig, NetMaps};
 use trainer::sparse::{DeviceMap, SparseError, sparse_conv, sparse_conv_composed};
@@ -52,6 +56,11 @@ use trainer::sparse::{DeviceMap, SparseError, sparse_conv, sparse_conv_composed}
 /// The allocator of `sweep` itself (`trainer::alloc`).
 #[global_allocator]
 static ALLOCATOR: trainer::alloc::Allocator = trainer::alloc::Allocator;
+
+/// Waits for the work `device` has queued (a no-op on the CPU).
+fn sync(device: &Device) -> Result<(), BenchError> {
+    device.sync().map_err(|e| BenchError::Device(format!("waiting for the device: {e:?}")))
+}
 
 /// Seconds on the benchmark's clock (see the module docs): wall or process CPU time.
 fn now(cpu: bool, origin: Instant) -> f64 {
@@ -86,6 +95,9 @@ enum BenchError {
     /// A bad command line.
     #[error("arguments: {0} (see --help)")]
     Args(String),
+    /// The step's device is not built in or failed.
+    #[error("{0}")]
+    Device(String),
     /// Writing an output file failed.
     #[error("writing {path}: {source}")]
     Io {
@@ -118,16 +130,19 @@ struct Args {
     paper_repeat: usize,
     conv: bool,
     sizes: Vec<String>,
+    device: ComputeDevice,
 }
 
 const USAGE: &str = "bench_step [--out FILE.json] [--repeat N] [--step-repeat N] \
-[--paper-repeat N] [--sizes small,paper] [--no-conv]\n\
+[--paper-repeat N] [--sizes small,paper] [--no-conv] [--device D]\n\
   --out           result file; inputs go to its folder (default bench/out/step.rust.json)\n\
   --repeat        timed runs of each conv case (default 10)\n\
   --step-repeat   timed training steps at the small size (default 5)\n\
   --paper-repeat  timed training steps at the paper size (default 3)\n\
   --sizes         network sizes to time, comma separated (default small,paper; none: '')\n\
   --no-conv       skip the layer benchmark\n\
+  --device        where the training steps run: cpu (default), vulkan:N, vulkan:auto (a GPU\n\
+                  build: --features trainer/gpu); the layer benchmark is the CPU's\n\
 Threads: set RAYON_NUM_THREADS.";
 
 fn parse_args() -> Result<Option<Args>, BenchError> {
@@ -138,6 +153,7 @@ fn parse_args() -> Result<Option<Args>, BenchError> {
         paper_repeat: 3,
         conv: true,
         sizes: vec!["small".into(), "paper".into()],
+        device: ComputeDevice::Cpu,
     };
     let mut it = std::env::args().skip(1);
     while let Some(flag) = it.next() {
@@ -163,6 +179,7 @@ fn parse_args() -> Result<Option<Args>, BenchError> {
                 }
             }
             "--no-conv" => a.conv = false,
+            "--device" => a.device = ComputeDevice::parse(&value()?).map_err(BenchError::Args)?,
             "-h" | "--help" => {
                 println!("{USAGE}");
                 return Ok(None);
@@ -385,8 +402,9 @@ fn step_bench(
     coords: &[Coord],
     labels: &[u8],
     repeat: usize,
+    device: &Device,
 ) -> Result<Value, BenchError> {
-    let device = Device::flex().autodiff();
+    let device = device.clone().autodiff();
     let n = coords.len();
     let began = Instant::now();
     let host_maps = unet_maps(coords, UNET_DEPTH, STEM_KERNEL)?;
@@ -421,8 +439,11 @@ fn step_bench(
         let value = loss.clone().into_scalar::<f32>();
         let t1 = now(cpu, origin);
         let grads = GradientsParams::from_grads(loss.backward(), &net);
+        // A GPU queues work: each part is timed to the end of what it queued.
+        sync(&device)?;
         let t2 = now(cpu, origin);
         let net = optim.step(LR, net, grads);
+        sync(&device)?;
         let t3 = now(cpu, origin);
         Ok((net, [t1 - t0, t2 - t1, t3 - t2, t3 - t0], value))
     };
@@ -475,6 +496,7 @@ fn run(a: &Args) -> Result<(), BenchError> {
         .filter(|t| *t > 0)
         .or_else(|| std::thread::available_parallelism().ok().map(usize::from));
     eprintln!("bench_step: threads {threads:?}");
+    let device = a.device.burn().map_err(BenchError::Device)?;
     let (scan, labels) = scan_voxels()?;
     write_coords(&dir.join("scan0.coords.i32"), &scan)?;
     write(&dir.join("scan0.labels.u8"), &labels)?;
@@ -485,12 +507,13 @@ fn run(a: &Args) -> Result<(), BenchError> {
             "small" => (MinkUNetConfig::new(Depth::MinkUNet18).with_width(0.5), a.step_repeat),
             _ => (MinkUNetConfig::new(Depth::MinkUNet34), a.paper_repeat),
         };
-        steps.insert(size.clone(), step_bench(size, &cfg, &scan, &labels, repeat)?);
+        steps.insert(size.clone(), step_bench(size, &cfg, &scan, &labels, repeat, &device)?);
     }
     let out = json!({
         "threads": threads,
         "rayon_num_threads_env": std::env::var("RAYON_NUM_THREADS").ok(),
         "clock": if cpu_clock() { "cpu" } else { "wall" },
+        "step_device": a.device.to_string(),
         "conv": conv,
         "step": steps,
     });

@@ -1,13 +1,21 @@
 //! Where a run computes: the `--device` spelling, its wire form, and the burn device.
 //!
-//! `cpu` is burn's flex backend (rayon threads, SIMD kernels), always built. With the `gpu`
-//! cargo feature, `vulkan:N` (or `gpu:N`) is the N-th discrete GPU through burn's wgpu backend on
-//! Vulkan, and `vulkan:auto` the best adapter Vulkan offers (software ones such as Mesa's
-//! lavapipe included). `cuda:N` is accepted as an alias of `vulkan:N` and says so: burn's native
-//! CUDA backend needs an LLVM download at build time, which cluster build machines without
-//! internet cannot do, so this build drives NVIDIA GPUs through Vulkan.
+//! `cpu` is burn's flex backend (rayon threads, SIMD kernels), always built. With a GPU cargo
+//! feature, `vulkan:N` (or `gpu:N`) is the N-th discrete GPU through burn's wgpu backend, and
+//! `vulkan:auto` the best adapter there is (software ones such as Mesa's lavapipe included).
+//! `cuda:N` is accepted as an alias of `vulkan:N` and says so: burn's native CUDA backend needs an
+//! LLVM download at build time, which cluster build machines without internet cannot do, so this
+//! build drives NVIDIA GPUs through Vulkan.
+//!
+//! The two GPU features differ in the shader compiler: `gpu` compiles kernels to WGSL and lets
+//! naga translate them for the graphics API wgpu settles on (Vulkan on Linux): the path CI runs
+//! on Mesa's lavapipe. `gpu-spirv` pins wgpu to Vulkan and compiles to SPIR-V with cubecl's own
+//! compiler, which lavapipe crashes on (BENCHMARKS.md, "The GPU build on lavapipe").
 
 use burn::tensor::Device;
+
+/// Whether this binary was built with a GPU feature.
+pub const GPU_BUILT: bool = cfg!(feature = "gpu");
 
 /// A compute device as the command line and the wire name it.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -75,7 +83,23 @@ impl ComputeDevice {
 
     /// True when this build can run on it.
     pub fn is_built(self) -> bool {
-        matches!(self, ComputeDevice::Cpu) || cfg!(feature = "gpu")
+        matches!(self, ComputeDevice::Cpu) || GPU_BUILT
+    }
+
+    /// `--gpus all`: one device per discrete GPU the GPU backend reaches, in its order.
+    pub fn all_gpus() -> Result<Vec<ComputeDevice>, String> {
+        if !GPU_BUILT {
+            return Err(not_built("--gpus all"));
+        }
+        let found = discrete_gpus();
+        if found == 0 {
+            return Err(
+                "--gpus all: no discrete GPU found (a software adapter such as lavapipe is not \
+                        counted: name it with --device vulkan:auto)"
+                    .to_owned(),
+            );
+        }
+        Ok((0..found).map(|n| ComputeDevice::Gpu(n as u32)).collect())
     }
 
     /// The wire form, for capability matching.
@@ -92,18 +116,51 @@ impl ComputeDevice {
         match self {
             ComputeDevice::Cpu => Ok(Device::flex()),
             #[cfg(feature = "gpu")]
-            ComputeDevice::Gpu(n) => {
-                Ok(Device::vulkan(burn::tensor::DeviceKind::DiscreteGpu(n as usize)))
-            }
+            ComputeDevice::Gpu(n) => Ok(gpu_device(DeviceKind::DiscreteGpu(n as usize))),
             #[cfg(feature = "gpu")]
-            ComputeDevice::GpuAuto => Ok(Device::vulkan(burn::tensor::DeviceKind::DefaultDevice)),
+            ComputeDevice::GpuAuto => Ok(gpu_device(DeviceKind::DefaultDevice)),
             #[cfg(not(feature = "gpu"))]
-            gpu => Err(format!(
-                "{gpu}: this binary was built without GPU support; rebuild with \
-                 `cargo build --release --features gpu`"
-            )),
+            gpu => Err(not_built(&gpu.to_string())),
         }
     }
+}
+
+/// What a CPU-only binary says of a GPU device.
+fn not_built(what: &str) -> String {
+    format!(
+        "{what}: this binary was built without GPU support; rebuild with \
+         `cargo build --release --bin sweep --features gpu`"
+    )
+}
+
+#[cfg(feature = "gpu")]
+use burn::tensor::DeviceKind;
+
+/// The GPU backend's device of `kind`: on the API wgpu settles on (WGSL kernels) with `gpu`,
+/// pinned to Vulkan (SPIR-V kernels) with `gpu-spirv`.
+#[cfg(all(feature = "gpu", not(feature = "gpu-spirv")))]
+fn gpu_device(kind: DeviceKind) -> Device {
+    Device::wgpu(kind)
+}
+
+#[cfg(feature = "gpu-spirv")]
+fn gpu_device(kind: DeviceKind) -> Device {
+    Device::vulkan(kind)
+}
+
+/// Discrete GPUs the backend lists: `DiscreteGpu(0..n)` are the ones it enumerates.
+#[cfg(feature = "gpu")]
+fn discrete_gpus() -> usize {
+    #[cfg(not(feature = "gpu-spirv"))]
+    let listed = Device::enumerate(burn::tensor::DeviceType::Wgpu);
+    #[cfg(feature = "gpu-spirv")]
+    let listed = Device::enumerate(burn::tensor::DeviceType::Vulkan);
+    (0..).take_while(|&n| listed.contains(&gpu_device(DeviceKind::DiscreteGpu(n)))).count()
+}
+
+#[cfg(not(feature = "gpu"))]
+fn discrete_gpus() -> usize {
+    0
 }
 
 impl std::fmt::Display for ComputeDevice {
@@ -137,9 +194,11 @@ mod tests {
         assert_eq!(ComputeDevice::GpuAuto.to_string(), "vulkan:auto");
         assert_eq!(ComputeDevice::GpuAuto.to_wire(), protocol::Device::Wgpu(AUTO_INDEX));
         assert!(ComputeDevice::Cpu.burn().is_ok());
-        if !cfg!(feature = "gpu") {
+        if !GPU_BUILT {
             assert!(ComputeDevice::Gpu(0).burn().unwrap_err().contains("--features gpu"));
             assert!(ComputeDevice::GpuAuto.burn().unwrap_err().starts_with("vulkan:auto"));
+            let all = ComputeDevice::all_gpus().unwrap_err();
+            assert!(all.starts_with("--gpus all: this binary was built without GPU"), "{all}");
         }
     }
 

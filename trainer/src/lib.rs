@@ -11,6 +11,8 @@
 pub mod alloc;
 pub mod device;
 pub mod export;
+#[cfg(all(test, feature = "gpu"))]
+mod gpu_parity;
 pub mod loss;
 pub mod method;
 pub mod model;

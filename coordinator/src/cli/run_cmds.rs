@@ -136,6 +136,9 @@ pub struct PeerArgs {
     /// (vulkan:0,vulkan:1,…): one slot per device.
     #[arg(long, default_value = "cpu")]
     device: String,
+    /// `all`: one slot per discrete GPU this node's GPU backend finds (instead of --device).
+    #[arg(long, value_name = "all", conflicts_with = "device")]
+    gpus: Option<String>,
     /// Where real datasets live: <DIR>/semantickitti, <DIR>/nuscenes, <DIR>/semanticposs.
     #[arg(long, value_name = "DIR")]
     data_root: Option<PathBuf>,
@@ -204,7 +207,7 @@ fn parse_devices(text: &str) -> Result<Vec<ComputeDevice>> {
     }
     if let Some(d) = devices.iter().find(|d| !d.is_built()) {
         return Err(invalid(format!(
-            "--device {d}: this binary was built without GPU support (cargo build --features gpu)"
+            "--device {d}: this binary was built without GPU support (cargo build --release --bin sweep --features gpu)"
         )));
     }
     Ok(devices)
@@ -806,7 +809,15 @@ impl Latest {
 /// `sweep peer`.
 pub fn peer(args: PeerArgs, verbose: Verbosity) -> Result<ExitCode> {
     super::init_logging(verbose, None);
-    let listed = parse_devices(&args.device)?;
+    let listed = match args.gpus.as_deref() {
+        None => parse_devices(&args.device)?,
+        Some("all") => ComputeDevice::all_gpus().map_err(invalid)?,
+        Some(other) => {
+            return Err(invalid(format!(
+                "--gpus {other}: expected `all` (name devices with --device vulkan:0,vulkan:1)"
+            )));
+        }
+    };
     if args.slots == 0 {
         return Err(invalid("--slots 0: a peer needs at least one slot"));
     }

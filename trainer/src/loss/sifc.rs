@@ -95,7 +95,9 @@ fn scan_loss(
     let queries: Vec<[i32; 3]> = unmatched.iter().map(|&r| xyz(&coords[r as usize])).collect();
     let candidates: Vec<[i32; 3]> = pairs.iter().map(|p| xyz(&coords[p.1 as usize])).collect();
     let knn = k_nearest(&queries, &candidates, cfg.knn);
-    if knn.per_query > 0 {
+    // No unmatched voxel (a copy that kept every voxel): nothing to add, and no empty tensors,
+    // which burn's GPU backend cannot take (burn-cubecl 0.22.1's stride check underflows).
+    if knn.per_query > 0 && !unmatched.is_empty() {
         let (s, n) = knn_term(feats, &unmatched, &pairs, &knn, cfg.affinity_threshold);
         sum = sum + s;
         rows = rows + n;

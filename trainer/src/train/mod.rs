@@ -24,6 +24,6 @@ pub use plan::TrainPlan;
 pub use run::{StepReport, TrainEvent, TrainOutcome, Validator, train};
 
 #[cfg(test)]
-mod recipe_tests;
+pub(crate) mod recipe_tests;
 #[cfg(test)]
 pub(crate) mod tests;

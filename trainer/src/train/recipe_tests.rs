@@ -23,7 +23,7 @@ use crate::method::*;
 use crate::model::Network;
 use crate::model::network::tensor_bits;
 
-fn spec(method: Method, steps: u64) -> RunSpec {
+pub(crate) fn spec(method: Method, steps: u64) -> RunSpec {
     let dune = matches!(method, Method::Dune | Method::DuneReleased);
     RunSpec {
         profile: Profile::Smoke,
@@ -59,7 +59,7 @@ fn spec(method: Method, steps: u64) -> RunSpec {
     }
 }
 
-fn components(polarmix: bool, npn: bool, branch: protocol::run::Branch) -> Components {
+pub(crate) fn components(polarmix: bool, npn: bool, branch: protocol::run::Branch) -> Components {
     Components { polarmix, polarmix_variant: PolarMixVariant::Paper, npn, branch }
 }
 

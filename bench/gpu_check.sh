@@ -1,0 +1,72 @@
+#!/usr/bin/env bash
+# The prepared check for a machine with a real GPU (issue "GPU and cluster", item 4), in one call:
+#   1. the devices: nvidia-smi and Vulkan's view of them;
+#   2. for each GPU feature (`gpu`: WGSL kernels, the path CI runs on lavapipe; `gpu-spirv`:
+#      SPIR-V kernels), the GPU/CPU parity tests (trainer's `gpu_parity`, `--gpus all`'s count)
+#      and the training step at the small and paper sizes on the GPU (`bench_step --device`);
+#   3. the same step on this machine's CPU, 1 thread and all of them, for the ratio;
+#   4. the end-to-end sweep of tests/gpu/run.sh on the GPU against the CPU.
+# Each part runs even when an earlier one fails; the summary says which passed. Everything goes
+# to OUT (default bench/out/gpu): logs, the step JSON files, summary.txt.
+#
+# Not here: PyTorch and spconv on the same GPU. They need CUDA wheels from PyPI, and the machines
+# this was prepared for reach no network; bench/sparse_compare.py is the CPU comparison.
+#
+# Usage: bench/gpu_check.sh [DEVICE]   (default vulkan:0; e.g. vulkan:auto)
+#   SIZES=small,paper   the step sizes (bench_step --sizes; '' times none)
+set -uo pipefail
+cd "$(dirname "$0")/.."
+device="${1:-vulkan:0}"
+sizes="${SIZES-small,paper}"
+out="${OUT:-bench/out/gpu}"
+mkdir -p "$out"
+summary="$out/summary.txt"
+: >"$summary"
+say() { echo "gpu check: $*" | tee -a "$summary"; }
+part() { # NAME COMMAND...: runs it with its log in $out/NAME.log, says ok or FAILED and the time
+    local name="$1" start rc
+    shift
+    start=$(date +%s)
+    "$@" >"$out/$name.log" 2>&1
+    rc=$?
+    if [ $rc = 0 ]; then
+        say "$name: ok ($(( $(date +%s) - start )) s)"
+    else
+        say "$name: FAILED (exit $rc, $(( $(date +%s) - start )) s; see $out/$name.log)"
+    fi
+}
+
+say "$(date -u +%FT%TZ) on $(hostname), device $device, load average $(cut -d' ' -f1-3 /proc/loadavg)"
+{ nvidia-smi -L; nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv; } \
+    >"$out/devices.log" 2>&1 || echo "nvidia-smi: not available" >>"$out/devices.log"
+vulkaninfo --summary >>"$out/devices.log" 2>&1 || echo "vulkaninfo: not available" >>"$out/devices.log"
+gpus=$(nvidia-smi -L 2>/dev/null | grep -c '^GPU ' || true)
+say "GPUs nvidia-smi lists: ${gpus:-0} ($out/devices.log)"
+
+for feature in gpu gpu-spirv; do
+    part "parity.$feature" env SWEEP_TEST_DEVICE="$device" SWEEP_TEST_GPUS="${gpus:-0}" \
+        cargo test --release --locked -p trainer --features "$feature" --lib -- gpu_parity device
+    part "build.$feature" cargo build --release --locked -p trainer --features "$feature" \
+        --example bench_step
+    part "step.$feature" target/release/examples/bench_step --no-conv --sizes "$sizes" --device "$device" \
+        --out "$out/step.$feature.json"
+done
+# The CPU beside it, from the last build (the step's CPU path does not depend on the feature).
+part step.cpu.t1 env RAYON_NUM_THREADS=1 target/release/examples/bench_step --no-conv --sizes "$sizes" \
+    --out "$out/step.cpu.t1.json"
+part step.cpu.all target/release/examples/bench_step --no-conv --sizes "$sizes" --out "$out/step.cpu.all.json"
+part build.sweep cargo build --release --locked --bin sweep --features gpu
+part sweep.e2e tests/gpu/run.sh target/release/sweep "$device"
+
+python3 - "$out" <<'PY' | tee -a "$summary"
+import json, sys
+from pathlib import Path
+out = Path(sys.argv[1])
+for f in sorted(out.glob("step.*.json")):
+    d = json.loads(f.read_text())
+    for size, s in d["step"].items():
+        print(f"gpu check: {f.stem} {size}: step {s['step']['median_s']:.3f} s median "
+              f"(forward {s['forward_loss']['median_s']:.3f}, backward {s['backward']['median_s']:.3f}, "
+              f"sgd {s['sgd']['median_s']:.3f}), device {d.get('step_device')}, threads {d['threads']}")
+PY
+say "done: $summary"
