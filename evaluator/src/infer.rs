@@ -597,7 +597,7 @@ mod tests {
             vec![ScanEntry {
                 id: ScanId { dataset: Dataset::NuScenes, sequence: "scene-0103".into(), frame: 0 },
                 points: fx.join("samples/LIDAR_TOP/n015-2018-08-02-17-16-37+0800__LIDAR_TOP__1533201470948018.pcd.bin"),
-                labels: fx.join("lidarseg/v1.0-trainval/5f6c1e0a0c3b444b97e78d2aa3fa34d2_lidarseg.bin"),
+                labels: Some(fx.join("lidarseg/v1.0-trainval/5f6c1e0a0c3b444b97e78d2aa3fa34d2_lidarseg.bin")),
             }],
         );
         let stop = AtomicBool::new(false);

@@ -55,6 +55,13 @@ pub fn split_sequences(dataset: Dataset, split: &str) -> Result<&'static [&'stat
     }
 }
 
+/// Whether a named split publishes labels: all but SemanticKITTI's `test` (sequences 11–21,
+/// whose labels are withheld for the benchmark's server). An unlabelled split can be checked and
+/// predicted, not trained on or scored.
+pub fn has_labels(dataset: Dataset, split: &str) -> bool {
+    !(dataset == Dataset::SemanticKitti && split == "test")
+}
+
 /// The points and label file of one frame under a dataset root.
 pub fn frame_paths(root: &Path, sequence: &str, frame: u32) -> (PathBuf, PathBuf) {
     let seq = root.join("sequences").join(sequence);
@@ -158,6 +165,14 @@ pub fn read_pair(
     assemble(dataset, id, decoded, &raw, points_path, labels_path)
 }
 
+/// Reads the points of a scan whose split publishes no labels: every label is 0 (ignore).
+pub fn read_unlabelled(id: ScanId, points_path: &Path) -> Result<Scan> {
+    let pts = std::fs::read(points_path).map_err(|e| DataError::io("read", points_path, e))?;
+    let (points, remission) = decode_points(&pts, points_path)?;
+    let labels = vec![0; points.len()];
+    Ok(Scan { id, points, remission, labels })
+}
+
 /// Reads only the raw label words of a `.label` file.
 pub fn read_raw_labels(path: &Path) -> Result<Vec<u32>> {
     let bytes = std::fs::read(path).map_err(|e| DataError::io("read", path, e))?;
@@ -170,6 +185,11 @@ pub fn check_pair(points_path: &Path, labels_path: &Path) -> Result<u64> {
     let points = record_count(points_path, file_size(points_path)?, POINT_BYTES)?;
     let labels = record_count(labels_path, file_size(labels_path)?, LABEL_BYTES)?;
     same_count(points_path, points, labels_path, labels)
+}
+
+/// Checks a points file without labels from its size alone. Returns the number of points.
+pub fn check_points(points_path: &Path) -> Result<u64> {
+    record_count(points_path, file_size(points_path)?, POINT_BYTES)
 }
 
 /// A file's size in bytes, or an I/O error naming it.

@@ -313,7 +313,7 @@ impl Tables {
                 entries.push(ScanEntry {
                     id: ScanId { dataset: Dataset::NuScenes, sequence: scene.to_string(), frame },
                     points: root.join(points),
-                    labels: root.join(labels),
+                    labels: Some(root.join(labels)),
                 });
             }
         }
@@ -582,7 +582,7 @@ mod tests {
         let entries = loaded.join(&root, dir.path(), Some(&["scene-0001".to_string()])).unwrap();
         assert_eq!(entries.len(), 1);
         assert_eq!(entries[0].points, root.join(POINTS));
-        assert_eq!(entries[0].labels, root.join(LABELS));
+        assert_eq!(entries[0].labels, Some(root.join(LABELS)));
         assert_eq!(entries[0].id, id());
         // A split of the other scene holds nothing; all scenes hold the one scan.
         assert!(
@@ -609,7 +609,10 @@ mod tests {
         });
         let entries = t.join(Path::new("/r"), Path::new("/r/v"), None).unwrap();
         assert_eq!(entries.len(), 2);
-        assert_eq!((entries[0].id.frame, entries[0].labels.as_path()), (0, Path::new("/r/e.bin")));
+        assert_eq!(
+            (entries[0].id.frame, entries[0].labels.as_deref()),
+            (0, Some(Path::new("/r/e.bin")))
+        );
         assert_eq!(entries[1].id.frame, 1);
     }
 

@@ -32,6 +32,12 @@ pub trait DatasetReader {
     fn label_file(&self, _index: usize) -> Option<PathBuf> {
         None
     }
+
+    /// False when the split publishes no labels: its scans read with every label 0, to be
+    /// predicted, not trained on or scored.
+    fn labelled(&self) -> bool {
+        true
+    }
 }
 
 /// Where a nuScenes split's scene list and tables come from. The defaults look under the data
@@ -126,6 +132,7 @@ impl Split {
         name: &str,
         sequences: &[String],
     ) -> Result<Split> {
+        let labelled = kitti::has_labels(dataset, name);
         let mut entries = Vec::new();
         let mut missing = Vec::new();
         for seq in sequences {
@@ -136,7 +143,7 @@ impl Split {
                 continue;
             }
             for (frame, points) in kitti::list_sequence(root, seq)? {
-                let labels = kitti::label_path_for(&points);
+                let labels = labelled.then(|| kitti::label_path_for(&points));
                 entries.push(ScanEntry {
                     id: ScanId { dataset, sequence: seq.clone(), frame },
                     points,
@@ -226,9 +233,10 @@ impl Split {
             });
         }
         for (i, entry) in self.entries.iter().enumerate() {
-            let outcome = match self.dataset {
-                Dataset::NuScenes => nuscenes::check_pair(&entry.points, &entry.labels),
-                _ => kitti::check_pair(&entry.points, &entry.labels),
+            let outcome = match (self.dataset, &entry.labels) {
+                (_, None) => kitti::check_points(&entry.points),
+                (Dataset::NuScenes, Some(labels)) => nuscenes::check_pair(&entry.points, labels),
+                (_, Some(labels)) => kitti::check_pair(&entry.points, labels),
             };
             let outcome = match (outcome, deep) {
                 (Ok(_), true) => self.read(i).map(|s| s.len() as u64),
@@ -279,14 +287,21 @@ impl DatasetReader for Split {
 
     fn read(&self, index: usize) -> Result<Scan> {
         let e = self.entry(index)?;
-        match self.dataset {
-            Dataset::NuScenes => nuscenes::read_pair(e.id.clone(), &e.points, &e.labels),
-            d => kitti::read_pair(d, e.id.clone(), &e.points, &e.labels),
+        match (self.dataset, &e.labels) {
+            (_, None) => kitti::read_unlabelled(e.id.clone(), &e.points),
+            (Dataset::NuScenes, Some(labels)) => {
+                nuscenes::read_pair(e.id.clone(), &e.points, labels)
+            }
+            (d, Some(labels)) => kitti::read_pair(d, e.id.clone(), &e.points, labels),
         }
     }
 
     fn label_file(&self, index: usize) -> Option<PathBuf> {
-        self.entries.get(index).map(|e| e.labels.clone())
+        self.entries.get(index).and_then(|e| e.labels.clone())
+    }
+
+    fn labelled(&self) -> bool {
+        self.entries.iter().all(|e| e.labels.is_some())
     }
 }
 
@@ -325,11 +340,42 @@ mod tests {
         assert_eq!(frames, [0, 1, 2]);
         assert!(split.entries().iter().all(|e| e.id.sequence == "08"));
         // Removing a file after listing only fails the read of that scan.
-        std::fs::remove_file(&split.entries()[1].labels).unwrap();
+        std::fs::remove_file(split.entries()[1].labels.as_ref().unwrap()).unwrap();
         assert_eq!(split.read(0).unwrap().len(), 50);
         let err = split.read(1).unwrap_err();
         assert!(err.to_string().contains("000001.label"), "{err}");
         assert!(split.read(3).unwrap_err().to_string().contains("past the end"));
+    }
+
+    #[test]
+    fn kitti_test_reads_points_without_labels() {
+        let dir = kitti_root(&[("11", 2)]);
+        // The test split publishes no labels: even a labels folder beside it is not read.
+        std::fs::remove_dir_all(dir.path().join("sequences/11/labels")).unwrap();
+        let split =
+            Split::open(Dataset::SemanticKitti, dir.path(), "test", &NuScenesOptions::default())
+                .unwrap();
+        assert!(!split.labelled() && split.entries().iter().all(|e| e.labels.is_none()));
+        let scan = split.read(1).unwrap();
+        let (src_p, src_l) = kitti::frame_paths(&fixtures().join("semantickitti"), "00", 0);
+        let labelled = kitti::read_pair(Dataset::SemanticKitti, scan.id.clone(), &src_p, &src_l);
+        let labelled = labelled.unwrap();
+        assert_eq!((&scan.points, &scan.remission), (&labelled.points, &labelled.remission));
+        assert!(scan.labels == vec![0; 50] && labelled.labels.iter().any(|&l| l != 0));
+        assert_eq!(split.label_file(1), None);
+        let report = split.check(true);
+        assert!(report.is_ok() && report.points == 100, "{:?}", report.problems);
+        // A truncated points file is still found.
+        std::fs::write(&split.entries()[0].points, [0u8; 20]).unwrap();
+        let report = split.check(false);
+        assert!(matches!(report.problems[0].error, DataError::Truncated { remainder: 4, .. }));
+        // The labelled splits still need their label files.
+        let val = kitti_root(&[("08", 1)]);
+        std::fs::remove_dir_all(val.path().join("sequences/08/labels")).unwrap();
+        let split =
+            Split::open(Dataset::SemanticKitti, val.path(), "val", &NuScenesOptions::default())
+                .unwrap();
+        assert!(split.labelled() && !split.check(false).is_ok());
     }
 
     #[test]
@@ -357,7 +403,7 @@ mod tests {
             Split::open(Dataset::SemanticKitti, dir.path(), "val", &NuScenesOptions::default())
                 .unwrap();
         let e = split.entries();
-        std::fs::remove_file(&e[1].labels).unwrap();
+        std::fs::remove_file(e[1].labels.as_ref().unwrap()).unwrap();
         let bytes = std::fs::read(&e[2].points).unwrap();
         std::fs::write(&e[2].points, &bytes[..bytes.len() - 3]).unwrap();
         std::fs::write(&e[4].points, &bytes[..bytes.len() - 16]).unwrap();
@@ -459,7 +505,7 @@ mod tests {
         let entry = ScanEntry {
             id: ScanId { dataset: Dataset::NuScenes, sequence: "given".into(), frame: 0 },
             points: fx.join("samples/LIDAR_TOP/n015-2018-08-02-17-16-37+0800__LIDAR_TOP__1533201470948018.pcd.bin"),
-            labels: fx.join("lidarseg/v1.0-trainval/5f6c1e0a0c3b444b97e78d2aa3fa34d2_lidarseg.bin"),
+            labels: Some(fx.join("lidarseg/v1.0-trainval/5f6c1e0a0c3b444b97e78d2aa3fa34d2_lidarseg.bin")),
         };
         let split = Split::from_entries(Dataset::NuScenes, "pair", vec![entry]);
         assert_eq!(split.read(0).unwrap().len(), 40);

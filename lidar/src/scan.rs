@@ -36,7 +36,8 @@ impl ScanId {
     }
 }
 
-/// A scan with its per-point common labels (0 = ignore). All vectors have the same length.
+/// A scan with its per-point common labels (0 = ignore). All vectors have the same length. A scan
+/// of a split that publishes no labels (SemanticKITTI's test sequences) has every label 0.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Scan {
     /// Where it comes from.
@@ -68,6 +69,7 @@ pub struct ScanEntry {
     pub id: ScanId,
     /// The points file.
     pub points: PathBuf,
-    /// The label file.
-    pub labels: PathBuf,
+    /// The label file; `None` in a split that publishes no labels (see
+    /// [`super::kitti::has_labels`]).
+    pub labels: Option<PathBuf>,
 }

@@ -162,6 +162,12 @@ impl Source {
         self.inner.read(self.position(index)?)
     }
 
+    /// False for a split that publishes no labels (SemanticKITTI's `test`): its scans read with
+    /// every label 0.
+    pub fn labelled(&self) -> bool {
+        self.inner.labelled()
+    }
+
     /// The label file of scan `index` on disk, for a real dataset.
     pub fn label_file(&self, index: usize) -> Option<PathBuf> {
         self.inner.label_file(*self.keep.get(index)?)

@@ -253,6 +253,8 @@ fn the_model_leaves_the_tool(dir: &Path, root: &Path, snapshot: &coordinator::sc
         assert_eq!(scores["miou"].as_f64(), Some(stored[t]), "{dataset}: the evaluator's score");
         assert!(dir.join(&out).join(file).exists(), "{dataset}: {file}");
     }
+    unlabelled_test_split_is_predicted(dir, root);
+
     // nuScenes files are named by the ground truth's sample_data token, one u8 per point.
     let nu = std::fs::read_dir(dir.join("pred-nuscenes/lidarseg/val")).unwrap();
     let names: Vec<String> = nu.map(|e| e.unwrap().file_name().into_string().unwrap()).collect();
@@ -340,4 +342,65 @@ fn the_model_leaves_the_tool(dir: &Path, root: &Path, snapshot: &coordinator::sc
         assert!(text(&refused.stderr).contains(says), "{args:?}: {}", text(&refused.stderr));
     }
     assert!(!dir.join("x.st").exists() && !dir.join("p").exists());
+}
+
+/// SemanticKITTI's `test` split publishes no labels: `sweep data check` checks its points files
+/// alone and `sweep predict` writes the benchmark server's files and scores nothing. The test
+/// sequence here holds the val split's scan 08/000000 under sequences/11 without a labels folder,
+/// so its prediction must be the val prediction of the same scan, byte for byte.
+fn unlabelled_test_split_is_predicted(dir: &Path, root: &Path) {
+    let kitti = root.join("semantickitti");
+    let test_root = dir.join("kitti-test");
+    let velodyne = test_root.join("sequences/11/velodyne");
+    std::fs::create_dir_all(&velodyne).unwrap();
+    let points = std::fs::read(kitti.join("sequences/08/velodyne/000000.bin")).unwrap();
+    std::fs::write(velodyne.join("000000.bin"), &points).unwrap();
+    let test_root = test_root.to_str().unwrap();
+
+    let check = sweep(
+        &["data", "check", "--dataset", "semantic-kitti", "--root", test_root, "--split", "test"],
+        dir,
+    );
+    assert!(check.status.success(), "{}", text(&check.stderr));
+    let said = text(&check.stdout);
+    let n = points.len() / 16;
+    assert!(
+        said.contains(&format!("1 scans, {n} points")) && said.contains("0 problems"),
+        "{said}"
+    );
+
+    let predicted = sweep(
+        &[
+            "predict",
+            "--checkpoint",
+            "model.safetensors",
+            "--dataset",
+            "semantickitti",
+            "--path",
+            test_root,
+            "--split",
+            "test",
+            "--out",
+            "pred-test",
+        ],
+        dir,
+    );
+    assert!(predicted.status.success(), "{}", text(&predicted.stderr));
+    assert!(text(&predicted.stderr).contains("has no labels, so nothing is scored"));
+    let scores: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("pred-test/predict.json")).unwrap())
+            .unwrap();
+    assert_eq!(
+        (&scores["labelled"], &scores["miou"], &scores["scored_points"], &scores["points"]),
+        (
+            &serde_json::json!(false),
+            &serde_json::Value::Null,
+            &serde_json::json!(0),
+            &serde_json::json!(n)
+        ),
+    );
+    let ours = std::fs::read(dir.join("pred-test/sequences/11/predictions/000000.label")).unwrap();
+    let val = std::fs::read(dir.join("pred-semantickitti/sequences/08/predictions/000000.label"));
+    assert_eq!(ours.len(), 4 * n, "one u32 per point");
+    assert!(ours == val.unwrap(), "the test split's prediction of the val scan differs");
 }

@@ -271,7 +271,7 @@ fn nuscenes_labels_of(points: &Path) -> anyhow::Result<PathBuf> {
     let dir = nuscenes::Tables::dir(root, version);
     let tables = nuscenes::Tables::load(&dir)?;
     let entries: Vec<ScanEntry> = tables.join(root, &dir, None)?;
-    entries.into_iter().find(|e| e.points == abs).map(|e| e.labels).with_context(|| {
+    entries.into_iter().find(|e| e.points == abs).and_then(|e| e.labels).with_context(|| {
         format!(
             "{}: no lidarseg row of {} pairs with this file; pass --labels",
             points.display(),

@@ -189,6 +189,8 @@ pub struct PredictArgs {
     #[arg(long, value_name = "DIR")]
     path: Option<PathBuf>,
     /// The split. Default: the evaluation split (val; SemanticPOSS: target, sequence 03).
+    /// SemanticKITTI's `test` (sequences 11–21) has no labels: its predictions are written for the
+    /// benchmark's server and nothing is scored.
     #[arg(long, value_name = "NAME")]
     split: Option<String>,
     /// At most this many scans, evenly spaced over the split (0: all; a synthetic split has
@@ -279,6 +281,7 @@ pub fn predict(args: &PredictArgs, verbose: Verbosity) -> Result<ExitCode> {
     let mut points = 0u64;
     let progress = verbose > Verbosity::Quiet;
     let terminal = std::io::stderr().is_terminal();
+    let labelled = source.labelled();
     for i in 0..source.len() {
         let scan = source.read(i).map_err(|e| input_fault(e.into()))?;
         let predicted = evaluator::infer::predict(&unet, &[&scan], &cfg.voxel)?;
@@ -286,7 +289,9 @@ pub fn predict(args: &PredictArgs, verbose: Verbosity) -> Result<ExitCode> {
         let label_file = source.label_file(i);
         let relative = predictions::relative_path(&scan.id, label_file.as_deref(), &split)?;
         predictions::write(&args.out, &relative, &predictions::encode(dataset, &classes, ids))?;
-        confusion.add(&scan.labels, &classes)?;
+        if labelled {
+            confusion.add(&scan.labels, &classes)?;
+        }
         points += scan.len() as u64;
         let done = i + 1;
         if progress && (terminal || done == source.len() || done % 50 == 0) {
@@ -295,7 +300,7 @@ pub fn predict(args: &PredictArgs, verbose: Verbosity) -> Result<ExitCode> {
         }
     }
     let rule = ScoringRule::of(dataset);
-    let score = confusion.score(rule);
+    let score = labelled.then(|| confusion.score(rule));
     let scores = serde_json::json!({
         "checkpoint": who,
         "step": info.step,
@@ -305,24 +310,30 @@ pub fn predict(args: &PredictArgs, verbose: Verbosity) -> Result<ExitCode> {
         "labels": match ids { LabelIds::Raw => "raw", LabelIds::Common => "common" },
         "scans": source.len(),
         "points": points,
+        "labelled": labelled,
         "rule": format!("{rule:?}"),
-        "miou": score.miou,
-        "iou": score.iou,
-        "scored_points": score.points,
-        "scores": serde_json::from_str::<serde_json::Value>(
-            &evaluator::export::scores_json(&confusion, source.len(), points))?,
+        "miou": score.as_ref().map(|s| s.miou),
+        "iou": score.as_ref().map(|s| s.iou.clone()),
+        "scored_points": score.as_ref().map_or(0, |s| s.points),
+        "scores": match labelled {
+            true => serde_json::from_str::<serde_json::Value>(
+                &evaluator::export::scores_json(&confusion, source.len(), points))?,
+            false => serde_json::Value::Null,
+        },
     });
     let path = args.out.join(PREDICT_SCORES);
     write_atomically(&path, serde_json::to_string_pretty(&scores)?.as_bytes())?;
     if progress {
+        let scored = match &score {
+            Some(s) => format!("mIoU {:.2} % over {} labelled points", 100.0 * s.miou, s.points),
+            None => "the split has no labels, so nothing is scored".to_string(),
+        };
         eprintln!(
-            "predict: {} scans of {}/{split} in {:.1} s -> {}; mIoU {:.2} % over {} labelled points ({})",
+            "predict: {} scans of {}/{split} in {:.1} s -> {}; {scored} ({})",
             source.len(),
             args.dataset,
             started.elapsed().as_secs_f64(),
             args.out.display(),
-            100.0 * score.miou,
-            score.points,
             path.display()
         );
     }
