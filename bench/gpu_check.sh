@@ -55,7 +55,7 @@ done
 part step.cpu.t1 env RAYON_NUM_THREADS=1 target/release/examples/bench_step --no-conv --sizes "$sizes" \
     --out "$out/step.cpu.t1.json"
 part step.cpu.all target/release/examples/bench_step --no-conv --sizes "$sizes" --out "$out/step.cpu.all.json"
-part build.sweep cargo build --release --locked --bin sweep --features gpu
+part build.sweep cargo build --release --locked --bin sweep
 part sweep.e2e tests/gpu/run.sh target/release/sweep "$device"
 
 python3 - "$out" <<'PY' | tee -a "$summary"

@@ -3,7 +3,7 @@
 # Vulkan device (CI: Mesa's lavapipe) and again on the CPU, with the same binary; the training
 # losses at every step and every per-class IoU must agree within tolerance (tests/gpu/compare.py).
 #
-# Usage: tests/gpu/run.sh SWEEP_BINARY [DEVICE]   (a binary built with --features gpu; DEVICE
+# Usage: tests/gpu/run.sh SWEEP_BINARY [DEVICE]   (a binary with the default gpu feature; DEVICE
 # default vulkan:auto; KEEP=1 keeps the run folders)
 set -euo pipefail
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"

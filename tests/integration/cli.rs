@@ -248,8 +248,16 @@ fn run_refuses_a_bad_file_with_the_diagnostics_validate_prints() {
 
 #[test]
 fn usage_and_input_errors_exit_2_with_the_problem_named() {
+    use trainer::device::ComputeDevice;
     let smoke = sweeps("smoke.yaml");
-    for (args, says) in [
+    // What this build says of a second GPU and of `--gpus all` here: a CPU-only build that it has
+    // no GPU support, a GPU build how many GPUs the driver lists (CI: none, lavapipe is a CPU).
+    let no_vulkan1 = ComputeDevice::Gpu(1).check_present().err().map(|e| format!("--device {e}"));
+    let gpus_all = match ComputeDevice::all_gpus() {
+        Err(e) => e,
+        Ok(_) => "sweep peer needs --connect ENDPOINT".to_owned(),
+    };
+    let mut cases = vec![
         (vec!["run", &smoke, "--device", "tpu:0"], "--device tpu:0"),
         (vec!["status", "no/such/dir"], "no/such/dir: no sweep.db here"),
         (vec!["report", "no/such/dir"], "no/such/dir: no sweep.db here"),
@@ -259,14 +267,7 @@ fn usage_and_input_errors_exit_2_with_the_problem_named() {
             vec!["peer", "--role", "trainer", "--namespace", "x", "--device", "vulkan:0,gpu:0"],
             "device vulkan:0 is listed twice",
         ),
-        (
-            vec!["peer", "--role", "trainer", "--namespace", "x", "--device", "cpu,vulkan:1"],
-            "--device vulkan:1: this binary was built without GPU support",
-        ),
-        (
-            vec!["peer", "--role", "trainer", "--namespace", "x", "--gpus", "all"],
-            "--gpus all: this binary was built without GPU support",
-        ),
+        (vec!["peer", "--role", "trainer", "--namespace", "x", "--gpus", "all"], gpus_all.as_str()),
         (vec!["peer", "--role", "trainer", "--namespace", "x", "--gpus", "2"], "expected `all`"),
         (
             vec![
@@ -284,15 +285,24 @@ fn usage_and_input_errors_exit_2_with_the_problem_named() {
         ),
         (vec!["run", &smoke, "--device", "cpu,cpu"], "cpu is listed twice"),
         (
-            vec!["run", &smoke, "--device", "cpu,vulkan:1"],
-            "--device vulkan:1: this binary was built",
-        ),
-        (
             vec!["run", &smoke, "--set", "train_on=gpu"],
             "smoke.yaml trains on GPUs only (train_on: gpu), but the local trainers run on \
              --device cpu",
         ),
-    ] {
+    ];
+    // A machine with two GPUs has a vulkan:1, which then starts a sweep: not a usage error.
+    if let Some(says) = &no_vulkan1 {
+        cases.push((vec!["run", &smoke, "--device", "cpu,vulkan:1"], says.as_str()));
+        cases.push((
+            vec!["peer", "--role", "trainer", "--namespace", "x", "--device", "cpu,vulkan:1"],
+            says.as_str(),
+        ));
+    }
+    if !trainer::device::GPU_BUILT {
+        let says = no_vulkan1.as_deref().unwrap_or_default();
+        assert!(says.starts_with("--device vulkan:1: this binary was built without GPU"), "{says}");
+    }
+    for (args, says) in cases {
         let output = run(&args);
         assert_eq!(output.status.code(), Some(2), "{args:?}: {}", stderr(&output));
         assert!(stderr(&output).contains(says), "{args:?}: {}", stderr(&output));

@@ -81,9 +81,29 @@ impl ComputeDevice {
         ))
     }
 
-    /// True when this build can run on it.
-    pub fn is_built(self) -> bool {
-        matches!(self, ComputeDevice::Cpu) || GPU_BUILT
+    /// Whether this binary can run on the device here: `Err` says why not (a CPU-only build, a
+    /// GPU index past the discrete GPUs the driver lists, no Vulkan adapter at all). Asks the
+    /// Vulkan driver, so a peer checks its devices once, at start.
+    pub fn check_present(self) -> Result<(), String> {
+        match self {
+            ComputeDevice::Cpu => Ok(()),
+            gpu if !GPU_BUILT => Err(not_built(&gpu.to_string())),
+            ComputeDevice::Gpu(n) => {
+                let found = discrete_gpus();
+                if (n as usize) < found {
+                    return Ok(());
+                }
+                Err(format!(
+                    "{self}: no such GPU: the Vulkan driver lists {found} discrete GPU(s) \
+                     (vulkan:auto takes the best adapter, software ones such as lavapipe included)"
+                ))
+            }
+            ComputeDevice::GpuAuto if adapters() > 0 => Ok(()),
+            ComputeDevice::GpuAuto => Err(format!(
+                "{self}: no Vulkan adapter found: install the GPU's Vulkan driver (or Mesa's \
+                 software one, Debian's mesa-vulkan-drivers)"
+            )),
+        }
     }
 
     /// `--gpus all`: one device per discrete GPU the GPU backend reaches, in its order.
@@ -128,8 +148,8 @@ impl ComputeDevice {
 /// What a CPU-only binary says of a GPU device.
 fn not_built(what: &str) -> String {
     format!(
-        "{what}: this binary was built without GPU support; rebuild with \
-         `cargo build --release --bin sweep --features gpu`"
+        "{what}: this binary was built without GPU support (--no-default-features); rebuild \
+         with the default features: `cargo build --release --bin sweep`"
     )
 }
 
@@ -148,18 +168,35 @@ fn gpu_device(kind: DeviceKind) -> Device {
     Device::vulkan(kind)
 }
 
-/// Discrete GPUs the backend lists: `DiscreteGpu(0..n)` are the ones it enumerates.
+/// Every adapter the GPU backend lists (discrete, integrated, software).
 #[cfg(feature = "gpu")]
-fn discrete_gpus() -> usize {
+fn listed() -> Vec<Device> {
     #[cfg(not(feature = "gpu-spirv"))]
     let listed = Device::enumerate(burn::tensor::DeviceType::Wgpu);
     #[cfg(feature = "gpu-spirv")]
     let listed = Device::enumerate(burn::tensor::DeviceType::Vulkan);
+    listed.to_vec()
+}
+
+/// Discrete GPUs the backend lists: `DiscreteGpu(0..n)` are the ones it enumerates.
+#[cfg(feature = "gpu")]
+fn discrete_gpus() -> usize {
+    let listed = listed();
     (0..).take_while(|&n| listed.contains(&gpu_device(DeviceKind::DiscreteGpu(n)))).count()
+}
+
+#[cfg(feature = "gpu")]
+fn adapters() -> usize {
+    listed().len()
 }
 
 #[cfg(not(feature = "gpu"))]
 fn discrete_gpus() -> usize {
+    0
+}
+
+#[cfg(not(feature = "gpu"))]
+fn adapters() -> usize {
     0
 }
 
@@ -195,11 +232,18 @@ mod tests {
         assert_eq!(ComputeDevice::GpuAuto.to_wire(), protocol::Device::Wgpu(AUTO_INDEX));
         assert!(ComputeDevice::Cpu.burn().is_ok());
         if !GPU_BUILT {
-            assert!(ComputeDevice::Gpu(0).burn().unwrap_err().contains("--features gpu"));
+            assert!(ComputeDevice::Gpu(0).burn().unwrap_err().contains("--bin sweep`"));
             assert!(ComputeDevice::GpuAuto.burn().unwrap_err().starts_with("vulkan:auto"));
             let all = ComputeDevice::all_gpus().unwrap_err();
             assert!(all.starts_with("--gpus all: this binary was built without GPU"), "{all}");
+            let absent = ComputeDevice::Gpu(1).check_present().unwrap_err();
+            assert!(absent.starts_with("vulkan:1: this binary was built without GPU"), "{absent}");
         }
+        assert_eq!(ComputeDevice::Cpu.check_present(), Ok(()));
+        // No machine has 4 billion GPUs: a GPU build names how many the driver lists.
+        let absent = ComputeDevice::Gpu(u32::MAX - 1).check_present().unwrap_err();
+        let why = if GPU_BUILT { "no such GPU: the Vulkan driver lists" } else { "built without" };
+        assert!(absent.contains(why), "{absent}");
     }
 
     #[test]

@@ -4,7 +4,8 @@
 //!
 //! Built only with a GPU feature. The device is `SWEEP_TEST_DEVICE` (default `vulkan:auto`: the
 //! best adapter, which on a machine without a GPU is Mesa's lavapipe). CI runs these on lavapipe
-//! (`.ci/run`), `bench/gpu_check.sh` on a real GPU. Sizes are a few hundred voxels so that a
+//! (`.ci/run`), `bench/gpu_check.sh` on a real GPU; elsewhere, without a Vulkan adapter, they
+//! print SKIPPED. Sizes are a few hundred voxels so that a
 //! software Vulkan device runs each in seconds.
 
 use burn::nn::loss::CrossEntropyLossConfig;
@@ -25,15 +26,22 @@ use lidar::rng::SplitMix64;
 /// its batch norms and one optimiser step to at most a few 1e-5 at these sizes.
 const TOLERANCE: f32 = 2e-4;
 
-/// The GPU under test (see the module docs), checked to be one.
-fn gpu() -> Device {
+/// The GPU under test (see the module docs), checked to be one; `None` (the test prints
+/// SKIPPED) where the machine has no Vulkan adapter and `CI` is unset. In CI, which installs
+/// lavapipe, a missing adapter fails the test.
+fn gpu() -> Option<Device> {
     let spelled = std::env::var("SWEEP_TEST_DEVICE").unwrap_or_else(|_| "vulkan:auto".to_owned());
     let device = ComputeDevice::parse(&spelled).expect("SWEEP_TEST_DEVICE is a device");
     assert_ne!(device, ComputeDevice::Cpu, "SWEEP_TEST_DEVICE must name a GPU device");
+    if let Err(why) = device.check_present() {
+        assert!(std::env::var_os("CI").is_none(), "CI has no GPU to test: {why}");
+        println!("SKIPPED: {why}");
+        return None;
+    }
     let device = device.burn().expect("a GPU build");
     assert!(!runs_fused(&device), "the GPU runs the composed sparse ops");
     println!("GPU under test: {spelled}: {:?}", device.identity().map(|i| i.name));
-    device
+    Some(device)
 }
 
 fn floats<const D: usize>(values: &[f32], shape: [usize; D], device: &Device) -> Tensor<D> {
@@ -97,7 +105,7 @@ fn conv_pass(
 
 #[test]
 fn sparse_convolution_and_its_gradients_equal_the_cpu_fused_op() {
-    let gpu = gpu();
+    let Some(gpu) = gpu() else { return };
     let fine = cloud(1);
     let down = downsample(&fine).expect("valid coords");
     let maps = [
@@ -122,7 +130,7 @@ fn sparse_convolution_and_its_gradients_equal_the_cpu_fused_op() {
 
 #[test]
 fn batch_norm_and_its_gradients_equal_the_cpu() {
-    let gpu = gpu();
+    let Some(gpu) = gpu() else { return };
     let (n, c) = (300, 16);
     let mut rng = SplitMix64::new(3);
     // Channels with their own offsets and scales, as a layer's outputs have.
@@ -158,7 +166,7 @@ fn batch_norm_and_its_gradients_equal_the_cpu() {
 /// moves the logits far more than the tolerance, so wrong gradients on either side would show.
 #[test]
 fn a_minkunet_training_step_equals_the_cpu() {
-    let gpu = gpu();
+    let Some(gpu) = gpu() else { return };
     let coords = cloud(4);
     let n = coords.len();
     let labels: Vec<i64> = coords
@@ -204,10 +212,12 @@ fn a_minkunet_training_step_equals_the_cpu() {
 /// takes).
 #[test]
 fn gpus_all_gives_one_device_per_discrete_gpu() {
-    let want: usize = std::env::var("SWEEP_TEST_GPUS")
-        .expect("SWEEP_TEST_GPUS: how many discrete GPUs this machine has")
-        .parse()
-        .expect("SWEEP_TEST_GPUS is a count");
+    let Ok(want) = std::env::var("SWEEP_TEST_GPUS") else {
+        assert!(std::env::var_os("CI").is_none(), "CI sets SWEEP_TEST_GPUS");
+        println!("SKIPPED: SWEEP_TEST_GPUS (how many discrete GPUs this machine has) is unset");
+        return;
+    };
+    let want: usize = want.parse().expect("SWEEP_TEST_GPUS is a count");
     match ComputeDevice::all_gpus() {
         Ok(all) => {
             assert_eq!(all.len(), want, "{all:?}");
@@ -252,7 +262,7 @@ fn run_terms(s: &protocol::run::RunSpec, device: &Device) -> Vec<Vec<(String, f6
 fn every_recipe_trains_on_the_gpu_as_on_the_cpu() {
     use crate::train::recipe_tests::{components, spec};
     use protocol::run::{Branch, Method};
-    let gpu = gpu();
+    let Some(gpu) = gpu() else { return };
     for (m, c) in [
         (Method::Dglss, components(false, false, Branch::None)),
         (Method::Npn, components(false, true, Branch::None)),

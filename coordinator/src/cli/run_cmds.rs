@@ -205,10 +205,8 @@ fn parse_devices(text: &str) -> Result<Vec<ComputeDevice>> {
             eprintln!("note: {note}");
         }
     }
-    if let Some(d) = devices.iter().find(|d| !d.is_built()) {
-        return Err(invalid(format!(
-            "--device {d}: this binary was built without GPU support (cargo build --release --bin sweep --features gpu)"
-        )));
+    for d in &devices {
+        d.check_present().map_err(|e| invalid(format!("--device {e}")))?;
     }
     Ok(devices)
 }
