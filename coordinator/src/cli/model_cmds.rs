@@ -313,7 +313,7 @@ pub fn predict(args: &PredictArgs, verbose: Verbosity) -> Result<ExitCode> {
         "labelled": labelled,
         "rule": format!("{rule:?}"),
         "miou": score.as_ref().map(|s| s.miou),
-        "iou": score.as_ref().map(|s| s.iou.clone()),
+        "iou": score.as_ref().map(|s| s.iou),
         "scored_points": score.as_ref().map_or(0, |s| s.points),
         "scores": match labelled {
             true => serde_json::from_str::<serde_json::Value>(
