@@ -345,16 +345,18 @@ fn the_model_leaves_the_tool(dir: &Path, root: &Path, snapshot: &coordinator::sc
 }
 
 /// SemanticKITTI's `test` split publishes no labels: `sweep data check` checks its points files
-/// alone and `sweep predict` writes the benchmark server's files and scores nothing. The test
-/// sequence here holds the val split's scan 08/000000 under sequences/11 without a labels folder,
-/// so its prediction must be the val prediction of the same scan, byte for byte.
+/// alone and `sweep predict` writes the benchmark server's files and scores nothing. Each test
+/// sequence (11–21) here holds the val split's scan 08/000000 without a labels folder, so its
+/// prediction must be the val prediction of the same scan, byte for byte.
 fn unlabelled_test_split_is_predicted(dir: &Path, root: &Path) {
     let kitti = root.join("semantickitti");
     let test_root = dir.join("kitti-test");
-    let velodyne = test_root.join("sequences/11/velodyne");
-    std::fs::create_dir_all(&velodyne).unwrap();
     let points = std::fs::read(kitti.join("sequences/08/velodyne/000000.bin")).unwrap();
-    std::fs::write(velodyne.join("000000.bin"), &points).unwrap();
+    for seq in 11..=21 {
+        let velodyne = test_root.join(format!("sequences/{seq}/velodyne"));
+        std::fs::create_dir_all(&velodyne).unwrap();
+        std::fs::write(velodyne.join("000000.bin"), &points).unwrap();
+    }
     let test_root = test_root.to_str().unwrap();
 
     let check = sweep(
@@ -365,7 +367,7 @@ fn unlabelled_test_split_is_predicted(dir: &Path, root: &Path) {
     let said = text(&check.stdout);
     let n = points.len() / 16;
     assert!(
-        said.contains(&format!("1 scans, {n} points")) && said.contains("0 problems"),
+        said.contains(&format!("11 scans, {} points", 11 * n)) && said.contains("0 problems"),
         "{said}"
     );
 
@@ -396,11 +398,15 @@ fn unlabelled_test_split_is_predicted(dir: &Path, root: &Path) {
             &serde_json::json!(false),
             &serde_json::Value::Null,
             &serde_json::json!(0),
-            &serde_json::json!(n)
+            &serde_json::json!(11 * n)
         ),
     );
-    let ours = std::fs::read(dir.join("pred-test/sequences/11/predictions/000000.label")).unwrap();
     let val = std::fs::read(dir.join("pred-semantickitti/sequences/08/predictions/000000.label"));
-    assert_eq!(ours.len(), 4 * n, "one u32 per point");
-    assert!(ours == val.unwrap(), "the test split's prediction of the val scan differs");
+    let val = val.unwrap();
+    assert_eq!(val.len(), 4 * n, "one u32 per point");
+    for seq in 11..=21 {
+        let ours = dir.join(format!("pred-test/sequences/{seq}/predictions/000000.label"));
+        let ours = std::fs::read(ours).unwrap();
+        assert!(ours == val, "sequence {seq}: the test split's prediction of the val scan differs");
+    }
 }
