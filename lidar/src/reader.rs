@@ -349,9 +349,14 @@ mod tests {
 
     #[test]
     fn kitti_test_reads_points_without_labels() {
-        let dir = kitti_root(&[("11", 2)]);
+        // Every test sequence (a missing one is a problem the check reports), 11 with two frames.
+        let seqs: Vec<(&str, u32)> =
+            kitti::KITTI_TEST.iter().map(|s| (*s, if *s == "11" { 2 } else { 1 })).collect();
+        let dir = kitti_root(&seqs);
         // The test split publishes no labels: even a labels folder beside it is not read.
-        std::fs::remove_dir_all(dir.path().join("sequences/11/labels")).unwrap();
+        for seq in kitti::KITTI_TEST {
+            std::fs::remove_dir_all(dir.path().join("sequences").join(seq).join("labels")).unwrap();
+        }
         let split =
             Split::open(Dataset::SemanticKitti, dir.path(), "test", &NuScenesOptions::default())
                 .unwrap();
@@ -364,7 +369,7 @@ mod tests {
         assert!(scan.labels == vec![0; 50] && labelled.labels.iter().any(|&l| l != 0));
         assert_eq!(split.label_file(1), None);
         let report = split.check(true);
-        assert!(report.is_ok() && report.points == 100, "{:?}", report.problems);
+        assert!(report.is_ok() && report.points == 12 * 50, "{:?}", report.problems);
         // A truncated points file is still found.
         std::fs::write(&split.entries()[0].points, [0u8; 20]).unwrap();
         let report = split.check(false);
