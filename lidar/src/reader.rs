@@ -353,7 +353,7 @@ mod tests {
         let seqs: Vec<(&str, u32)> =
             kitti::KITTI_TEST.iter().map(|s| (*s, if *s == "11" { 2 } else { 1 })).collect();
         let dir = kitti_root(&seqs);
-        // The test split publishes no labels: even a labels folder beside it is not read.
+        // The test split publishes no labels: its sequences have no labels folders.
         for seq in kitti::KITTI_TEST {
             std::fs::remove_dir_all(dir.path().join("sequences").join(seq).join("labels")).unwrap();
         }
