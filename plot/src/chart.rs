@@ -685,8 +685,10 @@ fn to_svg(scene: &Scene) -> String {
     let _ = writeln!(out, "<rect width=\"{w}\" height=\"{h}\" fill=\"{}\"/>", hex(BACKGROUND));
     for shape in &scene.shapes {
         match shape {
-            // An empty bar (a score of 0) draws nothing; SVG renderers warn about it.
-            Shape::Rect { r, .. } if r.w <= 0.0 || r.h <= 0.0 => {}
+            // An empty bar (a score of 0, or one that rounds to a size of 0 at two decimals)
+            // draws nothing; SVG renderers warn about a zero size.
+            Shape::Rect { r, .. }
+                if num(r.w) == "0" || num(r.h) == "0" || r.w < 0.0 || r.h < 0.0 => {}
             Shape::Rect { r, fill } => {
                 let _ = writeln!(
                     out,
@@ -1137,6 +1139,19 @@ mod tests {
                 assert_eq!(pixel(&img, cx, cy), fill, "rect at ({x}, {y})");
             }
         }
+    }
+
+    #[test]
+    fn a_bar_too_small_to_see_writes_no_rect_of_zero_size() {
+        // 1e-6 of a 395-pixel axis rounds to height 0 in the SVG, which renderers warn about.
+        let c = BarChart {
+            groups: vec![BarGroup { name: "G1".into(), values: vec![Some(1e-6), Some(1.0)] }],
+            ..classes()
+        };
+        let rects = svg_rects(&bar_svg(&c));
+        assert!(rects.iter().all(|r| r.2 > 0.0 && r.3 > 0.0), "{rects:?}");
+        let bar = bar_frame(&c).expect("has data").bar(0, 2, 0, 1, 1e-6);
+        assert!(bar.h > 0.0 && num(bar.h) == "0", "the case this test is about: {bar:?}");
     }
 
     #[test]
