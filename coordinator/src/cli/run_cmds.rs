@@ -61,7 +61,8 @@ pub struct RunArgs {
     /// Start no local peers: wait for `sweep peer` processes.
     #[arg(long)]
     no_local_peers: bool,
-    /// Local trainer peers (default: one per 8 cores, at least one).
+    /// Local trainer peers (default on the CPU: one per 8 cores, at least two where there are two
+    /// cores or more; on a GPU device: one per 8 cores, at least one).
     #[arg(long, value_name = "N")]
     trainers: Option<usize>,
     /// Local evaluator peers.
@@ -186,6 +187,16 @@ fn bus_config(args: &BusArgs, mode: Mode, listen: Vec<String>, connect: Vec<Stri
 /// The run directory of a sweep: `runs/<name>` unless given.
 pub fn default_run_dir(name: &str) -> PathBuf {
     Path::new("runs").join(name)
+}
+
+/// Local trainers when `--trainers` is not given. The local peers share one process and its
+/// rayon threads, so on the CPU a second trainer fills the first's serial gaps (data loading,
+/// voxelisation, the optimiser's bookkeeping): the ablation ran 1.26x faster with two trainers
+/// than with one on a 2-core box (BENCHMARKS.md, "The ablation's time budget"). On one GPU a
+/// second trainer would double the device memory, which nothing has measured.
+fn default_trainers(device: ComputeDevice, cores: usize) -> usize {
+    let per_cores = cores / 8;
+    if device == ComputeDevice::Cpu && cores >= 2 { per_cores.max(2) } else { per_cores.max(1) }
 }
 
 fn parse_device(text: &str) -> Result<ComputeDevice> {
@@ -523,7 +534,7 @@ pub fn run(args: RunArgs, verbose: Verbosity) -> Result<ExitCode> {
         linger: if local { Duration::from_millis(300) } else { Duration::from_secs(5) },
     };
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let trainers = args.trainers.unwrap_or((cores / 8).max(1));
+    let trainers = args.trainers.unwrap_or_else(|| default_trainers(device, cores));
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
@@ -1046,6 +1057,15 @@ mod tests {
         assert_eq!(code(2, 3, Some(15)), ExitCode::from(143));
         assert_eq!(code(0, 3, Some(2)), ExitCode::from(130));
         assert_eq!(code(0, 3, None), ExitCode::from(exit::STOPPED));
+    }
+
+    #[test]
+    fn two_cpu_trainers_by_default_from_two_cores_one_per_eight_cores_above() {
+        let cpu = |cores| default_trainers(ComputeDevice::Cpu, cores);
+        let gpu = |cores| default_trainers(ComputeDevice::Gpu(0), cores);
+        assert_eq!([cpu(1), cpu(2), cpu(15), cpu(16), cpu(24), cpu(64)], [1, 2, 2, 2, 3, 8]);
+        assert_eq!([gpu(1), gpu(2), gpu(15), gpu(16), gpu(64)], [1, 1, 1, 2, 8]);
+        assert_eq!(default_trainers(ComputeDevice::GpuAuto, 2), 1);
     }
 
     #[test]
