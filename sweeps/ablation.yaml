@@ -28,5 +28,7 @@ overrides:
     set: {branch: strong}
   - when: {method: dune, noise.ratio: {ge: 0.5}}
     set: {branch: weak}
-seeds: [0]
+# Three seeds, so that every number in the report has its spread and the claims section can
+# separate rows (`--set seeds=1` for one quick pass).
+seeds: [0, 1, 2]
 report: {layout: table4, columns: [label, polarmix, npn, branch]}

@@ -125,8 +125,8 @@ fn sweep_files_follow_the_paper() {
 
     let ablation = ok(ABLATION);
     let rows = tables["table4_ablation"].as_array().unwrap();
-    assert_eq!(ablation.len(), rows.len() as u64);
-    for (run, row) in ablation.runs().zip(rows) {
+    assert_eq!(ablation.len(), rows.len() as u64 * ablation.seed_count());
+    for (run, row) in ablation.runs().filter(|r| r.spec.seed == 0).zip(rows) {
         assert_eq!(run.label, row["row"].as_str().unwrap());
         assert_eq!(run.spec.noise.ratio, row["noise"].as_f64().unwrap(), "{}", run.label);
         if let Some(polarmix) = row.get("polarmix") {
@@ -321,7 +321,7 @@ fn dotted_and_nested_keys_are_the_same_keys() {
 /// every stored run id changes.
 #[test]
 fn run_id_is_pinned() {
-    let run = ok(ABLATION).runs().last().unwrap();
+    let run = ok(ABLATION).runs().filter(|r| r.spec.seed == 0).last().unwrap();
     assert_eq!(run.label, "10% DuNe");
     assert_eq!(run.id.to_string(), "978408e0-c7f5-5a50-a475-8f79ef6486eb");
     assert_eq!(run.id, run_id(&run.spec));

@@ -42,7 +42,7 @@ fn validate_a_good_file_prints_one_summary_line() {
     for (file, summary) in [
         (
             "ablation.yaml",
-            "ok: sweep `ablation`, 8 runs (1 axis × 1 seed), profile small, source synthetic-kitti, 3 targets",
+            "ok: sweep `ablation`, 24 runs (1 axis × 3 seeds), profile small, source synthetic-kitti, 3 targets",
         ),
         (
             "methods.yaml",
@@ -113,8 +113,8 @@ fn expand_prints_an_aligned_table_and_the_total() {
     assert!(output.status.success(), "{}", stderr(&output));
     let text = stdout(&output);
     let lines: Vec<&str> = text.lines().collect();
-    assert_eq!(lines.len(), 10, "{text}");
-    assert_eq!(lines[9], "total: 8 runs");
+    assert_eq!(lines.len(), 26, "{text}");
+    assert_eq!(lines[25], "total: 24 runs");
     let header = lines[0];
     let columns = ["id", "label", "method", "noise", "polarmix", "npn", "branch", "seed"];
     let starts: Vec<usize> =
@@ -123,7 +123,7 @@ fn expand_prints_an_aligned_table_and_the_total() {
         lines[1].split("  ").filter(|c| !c.is_empty()).map(str::trim).collect::<Vec<_>>()[2..],
         ["10% DGLSS", "dglss", "symmetric 0.1", "false", "false", "none", "0"]
     );
-    for row in &lines[1..9] {
+    for row in &lines[1..25] {
         // Every cell starts under its header, after two spaces of padding.
         for &start in &starts {
             assert_ne!(row.as_bytes()[start], b' ', "{row}");
@@ -132,7 +132,9 @@ fn expand_prints_an_aligned_table_and_the_total() {
         let id = &row[starts[0]..starts[0] + 8];
         assert!(id.chars().all(|c| c.is_ascii_hexdigit()), "{row}");
     }
-    assert!(lines[8].contains("10% DuNe") && lines[8].contains("strong"), "{}", lines[8]);
+    // Seeds are innermost: the last row is 10% DuNe's third seed.
+    assert!(lines[24].contains("10% DuNe") && lines[24].contains("strong"), "{}", lines[24]);
+    assert!(lines[24].trim_end().ends_with("  2"), "{}", lines[24]);
 }
 
 #[derive(serde::Deserialize)]
@@ -148,7 +150,7 @@ fn expand_json_has_full_ids_that_match_the_specs() {
     let output = run(&["expand", "--format", "json", &sweeps("ablation.yaml")]);
     assert!(output.status.success(), "{}", stderr(&output));
     let runs: Vec<JsonRun> = serde_json::from_str(&stdout(&output)).expect("valid JSON");
-    assert_eq!(runs.len(), 8);
+    assert_eq!(runs.len(), 24);
     for (i, run) in runs.iter().enumerate() {
         assert_eq!(run.index, i as u64);
         assert_eq!(run.id, run_id(&run.spec).to_string());
@@ -342,7 +344,7 @@ fn validate_json_gives_every_diagnostic_with_its_position() {
     let output = run(&["validate", "--format", "json", &sweeps("ablation.yaml")]);
     assert!(output.status.success(), "{}", stderr(&output));
     let v: serde_json::Value = serde_json::from_str(&stdout(&output)).expect("JSON on stdout");
-    assert_eq!((&v["ok"], &v["runs"]), (&true.into(), &8.into()));
+    assert_eq!((&v["ok"], &v["runs"]), (&true.into(), &24.into()));
 }
 
 /// The cells of one CSV line, quotes undone (RFC 4180; no line breaks inside cells here).
@@ -373,7 +375,7 @@ fn expand_csv_holds_the_same_cells_as_tsv_and_table_is_text() {
         tsv.lines().map(|l| l.split('\t').map(str::to_owned).collect()).collect();
     let csv_rows: Vec<Vec<String>> = csv.lines().map(csv_cells).collect();
     assert_eq!(csv_rows, tsv_rows);
-    assert_eq!(csv_rows.len(), 9, "a header and 8 runs");
+    assert_eq!(csv_rows.len(), 25, "a header and 24 runs");
     assert!(csv.contains("\"synthetic-kitti,"), "the targets cell is quoted: {csv}");
     // `table`, the old name of `text`, still works.
     assert_eq!(
@@ -401,7 +403,7 @@ fn set_changes_every_run_and_its_problems_name_the_set() {
     let output = run(&["expand", "--format", "json", "--set", "loss.npn_confidence=0.8", &file]);
     assert!(output.status.success(), "{}", stderr(&output));
     let runs: Vec<serde_json::Value> = serde_json::from_str(&stdout(&output)).unwrap();
-    assert_eq!(runs.len(), 8);
+    assert_eq!(runs.len(), 24);
     assert!(runs.iter().all(|r| r["spec"]["loss"]["npn_confidence"] == 0.8), "{runs:?}");
 
     let output = run(&["validate", "--set", "noise.ratoi=0.1", "--set", "seeds=3", &file]);
@@ -413,10 +415,10 @@ fn set_changes_every_run_and_its_problems_name_the_set() {
              {file}: 1 problem\n"
         )
     );
-    let output = run(&["validate", "--set", "seeds=3", "--set", "name=ablation-3", &file]);
+    let output = run(&["validate", "--set", "seeds=5", "--set", "name=ablation-5", &file]);
     assert!(output.status.success(), "{}", stderr(&output));
     assert!(
-        stdout(&output).contains("ok: sweep `ablation-3`, 24 runs (1 axis × 3 seeds)"),
+        stdout(&output).contains("ok: sweep `ablation-5`, 40 runs (1 axis × 5 seeds)"),
         "{}",
         stdout(&output)
     );
