@@ -7,14 +7,16 @@
 # to the first's): runs are seeded per run, so which trainer trains one must not matter.
 # Exits 1 on a difference or a failed run.
 #
-# Usage: bench/local_trainers.sh SWEEP_BINARY [SWEEP_FILE] [REPEAT]
+# Usage: bench/local_trainers.sh SWEEP_BINARY [SWEEP_FILE] [REPEAT] [--set KEY=VALUE ...]
 # e.g.   cargo build --release --locked -p coordinator --no-default-features --bin sweep
-#        bench/local_trainers.sh target/release/sweep sweeps/ablation.yaml
+#        bench/local_trainers.sh target/release/sweep sweeps/ablation.yaml 1 --set seeds=1
+# (the arguments after REPEAT go to every `sweep run`; session 15 measured the one-seed ablation)
 set -euo pipefail
 
 bin="$(realpath "$1")"
 sweep="$(realpath "${2:-$(dirname "$0")/../sweeps/ablation.yaml}")"
 repeat="${3:-1}"
+shift $(( $# < 3 ? $# : 3 ))
 work="${KEEP:-$(mktemp -d)}"   # KEEP=DIR keeps the run directories
 mkdir -p "$work"
 [ -n "${KEEP:-}" ] || trap 'rm -rf "$work"' EXIT
@@ -25,7 +27,7 @@ for rep in $(seq 1 "$repeat"); do
         dir="$work/t$n-$rep"
         load="$(cut -d' ' -f1-3 /proc/loadavg)"
         /usr/bin/time -f '%e %U %S %M' -o "$dir.time" \
-            "$bin" run "$sweep" --trainers "$n" --run-dir "$dir" --quiet >"$dir.out" 2>"$dir.err" || {
+            "$bin" run "$sweep" "$@" --trainers "$n" --run-dir "$dir" --quiet >"$dir.out" 2>"$dir.err" || {
             tail -n 20 "$dir.err"
             echo "local_trainers: the run with --trainers $n failed"
             exit 1

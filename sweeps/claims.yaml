@@ -1,8 +1,8 @@
 # The runs the report's claims section needs, with three seeds so that each comparison can hold
 # or fail: the DGLSS baseline at 0, 10 and 50% symmetric noise (Table I's trend; the baseline
 # of Table II), and NPN, DISC, TCL and DuNe at 10% and 50% (Table II). DuNe's branch follows the
-# paper's rule: strong up to 20% noise, weak above. 33 runs; its time on the 2-core box is not
-# measured yet (issue "the benchmark shows the paper's effects").
+# paper's rule: strong up to 20% noise, weak above. 33 runs: 38 minutes on the 2-core box with
+# the release build and two local trainers (BENCHMARKS.md, "The claims sweep").
 name: claims
 profile: small
 source: synthetic-kitti
