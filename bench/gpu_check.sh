@@ -14,10 +14,18 @@
 #
 # Usage: bench/gpu_check.sh [DEVICE]   (default vulkan:0; e.g. vulkan:auto)
 #   SIZES=small,paper   the step sizes (bench_step --sizes; '' times none)
+#   FEATURES="gpu gpu-spirv"  the GPU features to check, in order
+#   STEP_REPEAT=5       timed steps at the small size (bench_step --step-repeat; paper: 3)
+#   PART_TIMEOUT=3600   seconds any one part may take before it is stopped and marked FAILED
+#                       (a cold release build of the parity tests took 2,659 s on 2 cores; a
+#                       training step on a software Vulkan device can take minutes)
 set -uo pipefail
 cd "$(dirname "$0")/.."
 device="${1:-vulkan:0}"
 sizes="${SIZES-small,paper}"
+features="${FEATURES:-gpu gpu-spirv}"
+step_repeat="${STEP_REPEAT:-5}"
+part_timeout="${PART_TIMEOUT:-3600}"
 out="${OUT:-bench/out/gpu}"
 mkdir -p "$out"
 summary="$out/summary.txt"
@@ -27,10 +35,12 @@ part() { # NAME COMMAND...: runs it with its log in $out/NAME.log, says ok or FA
     local name="$1" start rc
     shift
     start=$(date +%s)
-    "$@" >"$out/$name.log" 2>&1
+    timeout --kill-after=30 "$part_timeout" "$@" >"$out/$name.log" 2>&1
     rc=$?
     if [ $rc = 0 ]; then
         say "$name: ok ($(( $(date +%s) - start )) s)"
+    elif [ $rc = 124 ] || [ $rc = 137 ]; then
+        say "$name: FAILED (stopped after PART_TIMEOUT=$part_timeout s; see $out/$name.log)"
     else
         say "$name: FAILED (exit $rc, $(( $(date +%s) - start )) s; see $out/$name.log)"
     fi
@@ -43,18 +53,18 @@ vulkaninfo --summary >>"$out/devices.log" 2>&1 || echo "vulkaninfo: not availabl
 gpus=$(nvidia-smi -L 2>/dev/null | grep -c '^GPU ' || true)
 say "GPUs nvidia-smi lists: ${gpus:-0} ($out/devices.log)"
 
-for feature in gpu gpu-spirv; do
+for feature in $features; do
     part "parity.$feature" env SWEEP_TEST_DEVICE="$device" SWEEP_TEST_GPUS="${gpus:-0}" \
         cargo test --release --locked -p trainer --features "$feature" --lib -- gpu_parity device
     part "build.$feature" cargo build --release --locked -p trainer --features "$feature" \
         --example bench_step
-    part "step.$feature" target/release/examples/bench_step --no-conv --sizes "$sizes" --device "$device" \
+    part "step.$feature" target/release/examples/bench_step --no-conv --sizes "$sizes" --step-repeat "$step_repeat" --device "$device" \
         --out "$out/step.$feature.json"
 done
 # The CPU beside it, from the last build (the step's CPU path does not depend on the feature).
-part step.cpu.t1 env RAYON_NUM_THREADS=1 target/release/examples/bench_step --no-conv --sizes "$sizes" \
+part step.cpu.t1 env RAYON_NUM_THREADS=1 target/release/examples/bench_step --no-conv --sizes "$sizes" --step-repeat "$step_repeat" \
     --out "$out/step.cpu.t1.json"
-part step.cpu.all target/release/examples/bench_step --no-conv --sizes "$sizes" --out "$out/step.cpu.all.json"
+part step.cpu.all target/release/examples/bench_step --no-conv --sizes "$sizes" --step-repeat "$step_repeat" --out "$out/step.cpu.all.json"
 part build.sweep cargo build --release --locked --bin sweep
 part sweep.e2e tests/gpu/run.sh target/release/sweep "$device"
 
