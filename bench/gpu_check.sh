@@ -44,6 +44,7 @@ part() { # NAME COMMAND...: runs it with its log in $out/NAME.log, says ok or FA
     else
         say "$name: FAILED (exit $rc, $(( $(date +%s) - start )) s; see $out/$name.log)"
     fi
+    return $rc
 }
 
 say "$(date -u +%FT%TZ) on $(hostname), device $device, load average $(cut -d' ' -f1-3 /proc/loadavg)"
@@ -56,8 +57,9 @@ say "GPUs nvidia-smi lists: ${gpus:-0} ($out/devices.log)"
 for feature in $features; do
     part "parity.$feature" env SWEEP_TEST_DEVICE="$device" SWEEP_TEST_GPUS="${gpus:-0}" \
         cargo test --release --locked -p trainer --features "$feature" --lib -- gpu_parity device
+    # A part that needs a build runs only when the build passed, so no stale binary is timed.
     part "build.$feature" cargo build --release --locked -p trainer --features "$feature" \
-        --example bench_step
+        --example bench_step || { say "step.$feature: skipped (build.$feature failed)"; continue; }
     part "step.$feature" target/release/examples/bench_step --no-conv --sizes "$sizes" --step-repeat "$step_repeat" --device "$device" \
         --out "$out/step.$feature.json"
 done
@@ -65,8 +67,11 @@ done
 part step.cpu.t1 env RAYON_NUM_THREADS=1 target/release/examples/bench_step --no-conv --sizes "$sizes" --step-repeat "$step_repeat" \
     --out "$out/step.cpu.t1.json"
 part step.cpu.all target/release/examples/bench_step --no-conv --sizes "$sizes" --step-repeat "$step_repeat" --out "$out/step.cpu.all.json"
-part build.sweep cargo build --release --locked --bin sweep
-part sweep.e2e tests/gpu/run.sh target/release/sweep "$device"
+if part build.sweep cargo build --release --locked --bin sweep; then
+    part sweep.e2e tests/gpu/run.sh target/release/sweep "$device"
+else
+    say "sweep.e2e: skipped (build.sweep failed)"
+fi
 
 python3 - "$out" <<'PY' | tee -a "$summary"
 import json, sys
