@@ -685,18 +685,18 @@ fn to_svg(scene: &Scene) -> String {
     let _ = writeln!(out, "<rect width=\"{w}\" height=\"{h}\" fill=\"{}\"/>", hex(BACKGROUND));
     for shape in &scene.shapes {
         match shape {
-            // An empty bar (a score of 0, or one that rounds to a size of 0 at two decimals)
-            // draws nothing; SVG renderers warn about a zero size.
-            Shape::Rect { r, .. }
-                if num(r.w) == "0" || num(r.h) == "0" || r.w < 0.0 || r.h < 0.0 => {}
             Shape::Rect { r, fill } => {
+                let (width, height) = (num(r.w), num(r.h));
+                // An empty bar (a score of 0, or one that rounds to a size of 0 at two decimals)
+                // draws nothing; SVG renderers warn about a zero size.
+                if width == "0" || height == "0" || r.w < 0.0 || r.h < 0.0 {
+                    continue;
+                }
                 let _ = writeln!(
                     out,
-                    "<rect x=\"{}\" y=\"{}\" width=\"{}\" height=\"{}\" fill=\"{}\"/>",
+                    "<rect x=\"{}\" y=\"{}\" width=\"{width}\" height=\"{height}\" fill=\"{}\"/>",
                     num(r.x),
                     num(r.y),
-                    num(r.w),
-                    num(r.h),
                     hex(*fill)
                 );
             }
