@@ -32,17 +32,20 @@ summary="$out/summary.txt"
 : >"$summary"
 say() { echo "gpu check: $*" | tee -a "$summary"; }
 part() { # NAME COMMAND...: runs it with its log in $out/NAME.log, says ok or FAILED and the time
-    local name="$1" start rc
+    local name="$1" start rc elapsed
     shift
     start=$(date +%s)
     timeout --kill-after=30 "$part_timeout" "$@" >"$out/$name.log" 2>&1
     rc=$?
+    elapsed=$(( $(date +%s) - start ))
+    # 124: stopped by timeout's TERM; 137 past the bound: it needed the KILL (137 before the
+    # bound is a kill from elsewhere, e.g. the OOM killer, and is reported as an exit code).
     if [ $rc = 0 ]; then
-        say "$name: ok ($(( $(date +%s) - start )) s)"
-    elif [ $rc = 124 ] || [ $rc = 137 ]; then
+        say "$name: ok ($elapsed s)"
+    elif [ $rc = 124 ] || { [ $rc = 137 ] && [ "$elapsed" -ge "$part_timeout" ]; }; then
         say "$name: FAILED (stopped after PART_TIMEOUT=$part_timeout s; see $out/$name.log)"
     else
-        say "$name: FAILED (exit $rc, $(( $(date +%s) - start )) s; see $out/$name.log)"
+        say "$name: FAILED (exit $rc, $elapsed s; see $out/$name.log)"
     fi
     return $rc
 }
@@ -54,19 +57,26 @@ vulkaninfo --summary >>"$out/devices.log" 2>&1 || echo "vulkaninfo: not availabl
 gpus=$(nvidia-smi -L 2>/dev/null | grep -c '^GPU ' || true)
 say "GPUs nvidia-smi lists: ${gpus:-0} ($out/devices.log)"
 
+built=""
 for feature in $features; do
     part "parity.$feature" env SWEEP_TEST_DEVICE="$device" SWEEP_TEST_GPUS="${gpus:-0}" \
         cargo test --release --locked -p trainer --features "$feature" --lib -- gpu_parity device
     # A part that needs a build runs only when the build passed, so no stale binary is timed.
     part "build.$feature" cargo build --release --locked -p trainer --features "$feature" \
         --example bench_step || { say "step.$feature: skipped (build.$feature failed)"; continue; }
+    built=1
     part "step.$feature" target/release/examples/bench_step --no-conv --sizes "$sizes" --step-repeat "$step_repeat" --device "$device" \
         --out "$out/step.$feature.json"
 done
-# The CPU beside it, from the last build (the step's CPU path does not depend on the feature).
-part step.cpu.t1 env RAYON_NUM_THREADS=1 target/release/examples/bench_step --no-conv --sizes "$sizes" --step-repeat "$step_repeat" \
-    --out "$out/step.cpu.t1.json"
-part step.cpu.all target/release/examples/bench_step --no-conv --sizes "$sizes" --step-repeat "$step_repeat" --out "$out/step.cpu.all.json"
+# The CPU beside it, from the last build that passed (the step's CPU path does not depend on
+# the feature).
+if [ -n "$built" ]; then
+    part step.cpu.t1 env RAYON_NUM_THREADS=1 target/release/examples/bench_step --no-conv --sizes "$sizes" --step-repeat "$step_repeat" \
+        --out "$out/step.cpu.t1.json"
+    part step.cpu.all target/release/examples/bench_step --no-conv --sizes "$sizes" --step-repeat "$step_repeat" --out "$out/step.cpu.all.json"
+else
+    say "step.cpu.t1, step.cpu.all: skipped (no bench_step build passed)"
+fi
 if part build.sweep cargo build --release --locked --bin sweep; then
     part sweep.e2e tests/gpu/run.sh target/release/sweep "$device"
 else
