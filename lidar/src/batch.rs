@@ -19,7 +19,7 @@ use super::augment::{GeoTransform, Origin, Sparsity, View};
 use super::error::DataError;
 use super::kernel_map::{Coord, UNetMaps, unet_maps};
 use super::noise::{NoiseConfig, apply_noise};
-use super::polarmix::{PolarMixVariant, polarmix};
+use super::polarmix::{PolarMixVariant, polarmix_pasting};
 use super::rng::SplitMix64;
 use super::scan::{Scan, ScanId};
 use super::voxel::{VoxelConfig, voxelize};
@@ -233,12 +233,15 @@ pub fn make_batch(cfg: &BatchConfig, index: u64, samples: Vec<Sample>) -> Result
                     format!("scan {} has no PolarMix partner", s.index),
                 )
             })?;
+            // The diagnostic variant pastes by the partner's clean labels, read before noising.
+            let clean_partner = variant.pastes_by_clean_label().then(|| partner.labels.clone());
             apply_noise(&cfg.noise, &mut partner)?;
-            let (mut mixed, _) = polarmix(
+            let (mut mixed, _) = polarmix_pasting(
                 &scan.points,
                 &scan.labels,
                 &partner.points,
                 &partner.labels,
+                clean_partner.as_deref().unwrap_or(&partner.labels),
                 variant,
                 &mut stream(3),
             )?;
@@ -644,6 +647,43 @@ mod tests {
         let e = make_batch(&cfg, 7, vec![Sample { partner: None, ..samples().remove(0) }])
             .expect_err("PolarMix without a partner");
         assert!(e.to_string().contains("no PolarMix partner"), "{e}");
+    }
+
+    #[test]
+    fn clean_paste_pastes_the_clean_instances_with_their_noisy_labels() {
+        let samples =
+            || vec![Sample { index: 0, scan: toy_scan(0), partner: Some((2, toy_scan(2))) }];
+        let noise = NoiseConfig::symmetric(0.5, 9);
+        let cfg = BatchConfig { maps: None, sparsity: None, noise, ..config() };
+        let clean_paste =
+            BatchConfig { polarmix: Some(PolarMixVariant::CleanPaste), ..cfg.clone() };
+        let paper = make_batch(&cfg, 7, samples()).expect("valid");
+        let diag = make_batch(&clean_paste, 7, samples()).expect("valid");
+        assert_eq!(paper.weak, diag.weak, "the weak views do not change");
+        let partner = toy_scan(2);
+        let noisy = crate::noise::noisy_labels(&cfg.noise, partner.id.key(), &partner.labels);
+        let pasted = |b: &Batch| -> Vec<(u32, u8)> {
+            let s = b.strong.as_ref().expect("PolarMix on");
+            s.points(0)
+                .filter(|&p| matches!(s.origins[p].source, Source::Pasted(_)))
+                .map(|p| (s.origins[p].index, s.point_labels[p]))
+                .collect()
+        };
+        let is_instance = |l: u8| (1..=6).contains(&l);
+        let count = |labels: &[u8]| labels.iter().filter(|&&l| is_instance(l)).count();
+        // The method pastes the points its noisy labels call instances, with those labels.
+        let by_noisy = pasted(&paper);
+        assert_eq!(by_noisy.len(), 3 * count(&noisy));
+        assert!(by_noisy.iter().all(|&(i, l)| l == noisy[i as usize] && is_instance(l)));
+        // The diagnostic pastes the clean instances, still with their noisy labels.
+        let by_clean = pasted(&diag);
+        assert_eq!(by_clean.len(), 3 * count(&partner.labels));
+        assert!(
+            by_clean.iter().all(|&(i, l)| {
+                is_instance(partner.labels[i as usize]) && l == noisy[i as usize]
+            })
+        );
+        assert_ne!(by_noisy, by_clean, "at 50 % noise the two selections differ");
     }
 
     #[test]

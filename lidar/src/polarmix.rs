@@ -21,15 +21,24 @@ pub enum PolarMixVariant {
     /// (the +π sector is empty, so a swap happens with probability 0.25, always of the half-plane
     /// (−π, 0)), and the mixed scan is resampled to A's point count.
     Released,
+    /// A diagnostic, not a method: [`Paper`](Self::Paper), except that the caller picks the
+    /// pasted points by the partner's clean labels (see [`polarmix_pasting`]); the pasted points
+    /// keep the labels the run trains on.
+    CleanPaste,
 }
 
 impl PolarMixVariant {
     /// Whether points of class `label` are rotate-pasted.
     pub fn is_instance(self, label: u8) -> bool {
         match self {
-            PolarMixVariant::Paper => (1..=6).contains(&label),
+            PolarMixVariant::Paper | PolarMixVariant::CleanPaste => (1..=6).contains(&label),
             PolarMixVariant::Released => label <= 7,
         }
+    }
+
+    /// Whether the paste selects by the clean labels rather than the training labels.
+    pub fn pastes_by_clean_label(self) -> bool {
+        self == PolarMixVariant::CleanPaste
     }
 }
 
@@ -86,12 +95,30 @@ pub fn polarmix(
     variant: PolarMixVariant,
     rng: &mut SplitMix64,
 ) -> Result<(View, PolarMixDraw), DataError> {
+    polarmix_pasting(a_points, a_labels, b_points, b_labels, b_labels, variant, rng)
+}
+
+/// [`polarmix`], with B's instance points picked by `b_paste_by` (one label per B point) instead
+/// of by `b_labels`; the pasted points still carry `b_labels`. The method pastes by the labels it
+/// trains on (`b_paste_by = b_labels`); [`PolarMixVariant::CleanPaste`] passes the clean ones.
+pub fn polarmix_pasting(
+    a_points: &[[f32; 3]],
+    a_labels: &[u8],
+    b_points: &[[f32; 3]],
+    b_labels: &[u8],
+    b_paste_by: &[u8],
+    variant: PolarMixVariant,
+    rng: &mut SplitMix64,
+) -> Result<(View, PolarMixDraw), DataError> {
     check_lengths(a_points, a_labels)?;
     check_lengths(b_points, b_labels)?;
+    check_lengths(b_points, b_paste_by)?;
     // Draw everything up front, in a fixed order, so the draw does not depend on the data.
     let swap_coin = rng.chance(0.5);
     let swap = match variant {
-        PolarMixVariant::Paper => Sector::Wrapped { start: rng.range_f64(-PI, PI) },
+        PolarMixVariant::Paper | PolarMixVariant::CleanPaste => {
+            Sector::Wrapped { start: rng.range_f64(-PI, PI) }
+        }
         PolarMixVariant::Released => Sector::Open { start: if rng.chance(0.5) { -PI } else { PI } },
     };
     let swap = swap_coin.then_some(swap);
@@ -121,7 +148,7 @@ pub fn polarmix(
         }
     }
     let instances: Vec<usize> =
-        (0..b_points.len()).filter(|&i| variant.is_instance(b_labels[i])).collect();
+        (0..b_points.len()).filter(|&i| variant.is_instance(b_paste_by[i])).collect();
     for (copy, angle) in [0.0, omegas[0], omegas[1]].into_iter().enumerate() {
         let (s, c) = angle.sin_cos();
         let (s, c) = (s as f32, c as f32);
@@ -197,7 +224,9 @@ mod tests {
             + 3 * n_inst;
         assert_eq!(draw.mixed_len, want_mixed);
         match variant {
-            PolarMixVariant::Paper => assert_eq!(view.len(), want_mixed),
+            PolarMixVariant::Paper | PolarMixVariant::CleanPaste => {
+                assert_eq!(view.len(), want_mixed)
+            }
             PolarMixVariant::Released => assert_eq!(view.len(), a.0.len()),
         }
         assert!((0.0..TAU / 3.0).contains(&draw.omegas[0]));
@@ -335,6 +364,67 @@ mod tests {
                     .expect("valid");
             check(&a, &b, PolarMixVariant::Released, &view, &draw);
         }
+    }
+
+    #[test]
+    fn clean_paste_picks_by_the_clean_label_and_keeps_the_training_label() {
+        let mut rng = SplitMix64::new(9);
+        let a = scan(&mut rng, 200);
+        let (b_points, clean) = scan(&mut rng, 200);
+        // "Noisy" labels: every class moved one on, so the two selections differ.
+        let noisy: Vec<u8> = clean.iter().map(|&l| if l == 0 { 0 } else { l % 10 + 1 }).collect();
+        let variant = PolarMixVariant::CleanPaste;
+        let (view, draw) = polarmix_pasting(
+            &a.0,
+            &a.1,
+            &b_points,
+            &noisy,
+            &clean,
+            variant,
+            &mut SplitMix64::new(3),
+        )
+        .expect("valid");
+        let (paper, paper_draw) = polarmix(
+            &a.0,
+            &a.1,
+            &b_points,
+            &noisy,
+            PolarMixVariant::Paper,
+            &mut SplitMix64::new(3),
+        )
+        .expect("valid");
+        assert_eq!(
+            (draw.swap, draw.omegas),
+            (paper_draw.swap, paper_draw.omegas),
+            "the same draws as the paper's PolarMix"
+        );
+        let is_pasted = |o: &Origin| matches!(o.source, Source::Pasted(_));
+        let kept = view.origin.iter().take_while(|o| !is_pasted(o)).count();
+        let paper_kept = paper.origin.iter().take_while(|o| !is_pasted(o)).count();
+        assert_eq!(view.points[..kept], paper.points[..paper_kept], "the same swap");
+        let want: Vec<usize> =
+            (0..clean.len()).filter(|&i| variant.is_instance(clean[i])).collect();
+        let pasted: Vec<(usize, u8)> = view.origin[kept..]
+            .iter()
+            .zip(&view.labels[kept..])
+            .map(|(o, &l)| {
+                assert!(is_pasted(o));
+                (o.index as usize, l)
+            })
+            .collect();
+        assert_eq!(pasted.len(), 3 * want.len());
+        for (copy, chunk) in pasted.chunks(want.len()).enumerate() {
+            let got: Vec<usize> = chunk.iter().map(|&(i, _)| i).collect();
+            assert_eq!(got, want, "copy {copy} pastes the clean instances");
+            assert!(chunk.iter().all(|&(i, l)| l == noisy[i]), "copy {copy} keeps the noisy label");
+        }
+        assert!(
+            pasted.iter().any(|&(_, l)| !variant.is_instance(l)),
+            "some pasted point carries a non-instance training label"
+        );
+        let e = polarmix_pasting(&a.0, &a.1, &b_points, &noisy, &clean[1..], variant, &mut rng)
+            .expect_err("one paste label short");
+        assert!(e.to_string().contains("200 points but 199 labels"), "{e}");
     }
 
     #[test]

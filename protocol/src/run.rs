@@ -154,8 +154,13 @@ pub enum PolarMixVariant {
     Paper,
     /// The released code's effective behaviour.
     Released,
+    /// A diagnostic, not a method: the paper's PolarMix, except that the rotate-paste picks the
+    /// partner's instance points by their clean label (the pasted points keep their noisy
+    /// labels). It reads labels a noisy-label method must not see; it measures what the paste's
+    /// selection by noisy labels costs.
+    CleanPaste,
 }
-spelled!(PolarMixVariant { Paper => "paper", Released => "released" });
+spelled!(PolarMixVariant { Paper => "paper", Released => "released", CleanPaste => "clean-paste" });
 
 /// The switches of the paper's ablation.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Encode, Decode)]

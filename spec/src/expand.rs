@@ -287,10 +287,11 @@ fn problems(r: &Resolved<'_>, fallback: Pos, out: &mut Vec<Problem>) {
             ),
         );
     }
-    if show(Key::PolarmixVariant) == "released" && !flag(Key::Polarmix) {
+    let variant = show(Key::PolarmixVariant);
+    if variant != "paper" && !flag(Key::Polarmix) {
         push(
             at(Key::PolarmixVariant, Key::Polarmix),
-            "polarmix_variant: released needs polarmix: true".to_owned(),
+            format!("polarmix_variant: {variant} needs polarmix: true"),
         );
     }
     if flag(Key::NoiseIgnored) && values[Key::NoiseRatio as usize] == Value::Float(0.0) {

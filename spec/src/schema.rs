@@ -150,7 +150,7 @@ pub const KEYS: [KeyDef; KEY_COUNT] = [
         name: "polarmix_variant",
         ty: KeyType::Enum(PolarMixVariant::NAMES),
         default: Default::Fixed(Value::Enum(0)),
-        doc: "PolarMix as the paper describes it or as the released code runs it",
+        doc: "PolarMix as the paper describes it, as the released code runs it, or pasting by the clean label (a diagnostic)",
     },
     KeyDef {
         key: Key::Npn,

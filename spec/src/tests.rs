@@ -832,6 +832,7 @@ fn impossible_combinations_name_the_run_and_the_value() {
       - {label: e, polarmix_variant: released}
       - {label: f, noise.ignored: true}
       - {label: g, method: dune-released, branch: weak, polarmix: false}
+      - {label: h, polarmix_variant: clean-paste}
 ",
         &[
             "6:28: axes[0].cases[0].branch: run 0 (\"a\"): branch `strong` needs method dune or dune-released, not `dglss`",
@@ -841,6 +842,7 @@ fn impossible_combinations_name_the_run_and_the_value() {
             "10:38: axes[0].cases[4].polarmix_variant: run 4 (\"e\"): polarmix_variant: released needs polarmix: true",
             "11:35: axes[0].cases[5].noise.ignored: run 5 (\"f\"): noise.ignored: true needs noise.ratio > 0 (there is no noise to apply)",
             "12:67: axes[0].cases[6].polarmix: run 6 (\"g\"): method `dune-released` needs polarmix: true (its strong view is a PolarMix scan)",
+            "13:38: axes[0].cases[7].polarmix_variant: run 7 (\"h\"): polarmix_variant: clean-paste needs polarmix: true",
         ],
     );
 }

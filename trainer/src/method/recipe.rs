@@ -17,7 +17,7 @@
 //! | `dune`          | free               | free                | `strong`/`weak` need polarmix |
 //! | `dune-released` | must be `true`     | must be `true`      | ignored (L_FC commented out)  |
 //!
-//! and, for every method, `polarmix_variant: released` needs `polarmix: true`.
+//! and, for every method, `polarmix_variant: released` (or `clean-paste`) needs `polarmix: true`.
 //!
 //! Why: `dglss` with the switches is the paper's ablation rows ("DGLSS + PolarMix", "DGLSS +
 //! NPN"); `npn` *is* the NPN loss; TCL and DISC bring their own noise handling and take no NPN;
@@ -54,11 +54,13 @@ pub fn component_problems(method: Method, c: &Components) -> Vec<ComponentProble
             format!("method `{m}` needs polarmix: true (its strong view is a PolarMix scan)"),
         );
     }
-    if c.polarmix_variant == PolarMixVariant::Released && !c.polarmix {
+    if c.polarmix_variant != PolarMixVariant::Paper && !c.polarmix {
         push(
             "components.polarmix_variant",
-            "polarmix_variant: released needs polarmix: true (it only changes the PolarMix view)"
-                .into(),
+            format!(
+                "polarmix_variant: {} needs polarmix: true (it only changes the PolarMix view)",
+                c.polarmix_variant.name()
+            ),
         );
     }
     match method {

@@ -89,6 +89,7 @@ impl TrainPlan {
         let polarmix = spec.components.polarmix.then_some(match spec.components.polarmix_variant {
             protocol::run::PolarMixVariant::Paper => PolarMixVariant::Paper,
             protocol::run::PolarMixVariant::Released => PolarMixVariant::Released,
+            protocol::run::PolarMixVariant::CleanPaste => PolarMixVariant::CleanPaste,
         });
         let batch = BatchConfig {
             batch_size: spec.batch as usize,

@@ -110,12 +110,15 @@ fn the_switch_rules_accept_and_reject_as_documented() {
         let msg = check_components(*m, c).unwrap_err();
         assert!(fields.iter().all(|f| msg.contains(f)), "{msg}");
     }
-    let c = Components {
-        polarmix_variant: PolarMixVariant::Released,
-        ..components(false, false, NONE)
-    };
-    let got: Vec<&str> = component_problems(Dglss, &c).iter().map(|p| p.field).collect();
-    assert_eq!(got, ["components.polarmix_variant"]);
+    for variant in [PolarMixVariant::Released, PolarMixVariant::CleanPaste] {
+        let c = Components { polarmix_variant: variant, ..components(false, false, NONE) };
+        let problems = component_problems(Dglss, &c);
+        let got: Vec<&str> = problems.iter().map(|p| p.field).collect();
+        assert_eq!(got, ["components.polarmix_variant"]);
+        assert!(problems[0].detail.contains(variant.name()), "{}", problems[0].detail);
+        let on = Components { polarmix_variant: variant, ..components(true, false, NONE) };
+        assert!(component_problems(Dglss, &on).is_empty(), "{variant:?} with polarmix");
+    }
 }
 
 #[test]
