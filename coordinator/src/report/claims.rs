@@ -148,7 +148,7 @@ fn side(c: &Collected, g: &Group) -> Side {
 /// The row of `method` at `noise` in the paper's recipe (Table II's rows).
 fn published(c: &Collected, method: Method, noise: f64) -> Option<&Group> {
     let r = Recipe::published(method, noise);
-    c.groups.iter().find(|g| g.symmetric && g.recipe.same(&r))
+    c.groups.iter().find(|g| g.comparable && g.recipe.same(&r))
 }
 
 /// The plain DGLSS rows (no PolarMix, no NPN), by increasing symmetric noise.
@@ -161,7 +161,7 @@ fn baseline_by_noise(c: &Collected) -> Vec<&Group> {
 
 fn noise_levels(c: &Collected) -> Vec<f64> {
     let mut levels: Vec<f64> =
-        c.groups.iter().filter(|g| g.symmetric).map(|g| g.recipe.noise).collect();
+        c.groups.iter().filter(|g| g.comparable).map(|g| g.recipe.noise).collect();
     levels.sort_by(f64::total_cmp);
     levels.dedup_by(|a, b| (*a - *b).abs() < 1e-9);
     levels
@@ -171,8 +171,8 @@ fn noise_levels(c: &Collected) -> Vec<f64> {
 /// alone: the one with the component against the one without.
 fn component_tests(c: &Collected) -> Vec<Comparison> {
     let mut tests = Vec::new();
-    for with in c.groups.iter().filter(|g| g.symmetric) {
-        for without in c.groups.iter().filter(|g| g.symmetric) {
+    for with in c.groups.iter().filter(|g| g.comparable) {
+        for without in c.groups.iter().filter(|g| g.comparable) {
             let (w, o) = (&with.recipe, &without.recipe);
             let same_rest = w.method == o.method
                 && (w.noise - o.noise).abs() < 1e-9
@@ -192,10 +192,10 @@ fn component_tests(c: &Collected) -> Vec<Comparison> {
 /// against strong above.
 fn branch_tests(c: &Collected) -> Vec<Comparison> {
     let mut tests = Vec::new();
-    for strong in c.groups.iter().filter(|g| g.symmetric && g.recipe.branch == Branch::Strong) {
+    for strong in c.groups.iter().filter(|g| g.comparable && g.recipe.branch == Branch::Strong) {
         let r = &strong.recipe;
         let weak = c.groups.iter().find(|g| {
-            g.symmetric
+            g.comparable
                 && g.recipe.branch == Branch::Weak
                 && g.recipe.method == r.method
                 && (g.recipe.noise - r.noise).abs() < 1e-9

@@ -15,7 +15,7 @@ use std::collections::HashMap;
 
 use evaluator::{Confusion, DomainScore, ScoringRule};
 use lidar::source::dataset_of;
-use protocol::run::{Branch, Domain, Method, NoiseKind};
+use protocol::run::{Branch, Domain, Method, NoiseKind, PolarMixVariant};
 use protocol::{CheckpointKind, Id};
 use serde::Serialize;
 
@@ -60,8 +60,10 @@ pub struct Group {
     pub label: String,
     /// Method, noise ratio and switches, for the paper lookup and the charts.
     pub recipe: Recipe,
-    /// Whether the noise is the paper's kind (symmetric).
-    pub symmetric: bool,
+    /// Whether the row is one the paper could have measured: symmetric noise and no diagnostic
+    /// setting (`polarmix_variant: clean-paste` reads the clean labels). Only such rows are set
+    /// beside published values and tested for the paper's claims.
+    pub comparable: bool,
     /// Every resolved key outside the recipe and the noise kind (model, schedule, data, loss
     /// weights...), by name, as sweep files write it: rows are compared only within a setting.
     pub setting: Vec<(&'static str, String)>,
@@ -176,7 +178,8 @@ pub fn collect(sweep: &Sweep, snapshot: &Snapshot) -> Collected {
                 npn: c.npn,
                 branch: c.branch,
             },
-            symmetric: run.spec.noise.kind == NoiseKind::Symmetric,
+            comparable: run.spec.noise.kind == NoiseKind::Symmetric
+                && c.polarmix_variant != PolarMixVariant::CleanPaste,
             setting: setting_of(&values),
             runs: vec![scores],
         });

@@ -33,7 +33,7 @@ pub fn build(c: &Collected, paper: &Paper) -> Report {
     let mut notes = Vec::new();
     let mut rows = Vec::new();
     let mut group_columns = c.columns.clone();
-    let published = |g: &Group| g.symmetric.then(|| paper.find(table, &g.recipe)).flatten();
+    let published = |g: &Group| g.comparable.then(|| paper.find(table, &g.recipe)).flatten();
     let value_columns: Vec<String>;
     if c.layout == Layout::Table3 {
         group_columns.push("domain".to_string());
@@ -130,6 +130,17 @@ pub fn build(c: &Collected, paper: &Paper) -> Report {
          switches.",
         table_name(c.layout)
     ));
+    let diagnostic = |g: &Group| {
+        g.setting.iter().any(|(key, value)| *key == "polarmix_variant" && value == "clean-paste")
+    };
+    if c.groups.iter().any(diagnostic) {
+        notes.push(
+            "Rows with polarmix_variant: clean-paste are a diagnostic, not a method (the paste \
+             picks instances by the clean labels): no published value is set beside them, and \
+             the claims leave them out."
+                .to_string(),
+        );
+    }
     notes.push(super::model::checkpoint_note(c));
     missing_notes(c, &mut notes);
     duplicate_notes(&group_columns, &rows, &mut notes);

@@ -165,6 +165,48 @@ fn am_hm_are_per_seed_then_averaged_and_the_delta_is_ours_minus_published() {
 }
 
 #[test]
+fn a_clean_paste_row_is_a_diagnostic_beside_no_published_value_and_in_no_claim() {
+    use super::claims::claims;
+    let dir = TempDir::new("clean-paste");
+    // DGLSS (Table II has no row of it) and DuNe at 50 %, DuNe with the paper's paste and, on
+    // both branches, with the diagnostic's.
+    let s = sweep(&format!(
+        "name: diag\n{HEAD}base: {{noise.ratio: 0.5, polarmix: true}}\naxes:\n  - cases:\n\
+         \x20     - {{method: dglss, polarmix: false}}\n\
+         \x20     - {{method: dune, branch: weak}}\n\
+         \x20     - {{method: dune, branch: weak, polarmix_variant: clean-paste}}\n\
+         \x20     - {{method: dune, branch: strong, polarmix_variant: clean-paste}}\n\
+         seeds: [0, 1]\nreport: {{layout: table2, columns: [method, branch, polarmix_variant]}}\n"
+    ));
+    let snapshot = fixture(&dir, &s, |_, _| Some(matrix(&[1, 2, 3], 0)));
+    let (collected, report) = report_of(&s, &snapshot);
+    let strings = |v: [&str; 3]| v.map(String::from).to_vec();
+    let rows: Vec<(Vec<String>, Option<&str>)> =
+        report.rows.iter().map(|r| (r.groups.clone(), r.paper_row.as_deref())).collect();
+    assert_eq!(
+        rows,
+        [
+            (strings(["dglss", "none", "paper"]), None),
+            (strings(["dune", "weak", "paper"]), Some("dune 50% noise")),
+            (strings(["dune", "weak", "clean-paste"]), None),
+            (strings(["dune", "strong", "clean-paste"]), None),
+        ]
+    );
+    assert!(report.rows[2].cells.iter().all(|c| c.paper.is_none() && c.delta.is_none()));
+    assert!(report.notes.iter().any(|n| n.starts_with("Rows with polarmix_variant: clean-paste")));
+    // The clean-paste setting has a branch pair, which would make a branch claim: left out.
+    let found = claims(&collected, &snapshot);
+    assert!(!found.is_empty());
+    for claim in &found {
+        for test in &claim.tests {
+            for side in [&test.a, &test.b] {
+                assert!(!side.name.contains("clean-paste"), "{}: {}", claim.source, side.name);
+            }
+        }
+    }
+}
+
+#[test]
 fn table1_snapshot() {
     let dir = TempDir::new("report");
     let s = sweep(&format!(
