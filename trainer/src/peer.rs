@@ -48,6 +48,11 @@ pub struct TrainerOptions {
     /// Validates runs whose spec asks for it (`eval_every`); without one such runs fail as
     /// misconfigured.
     pub validators: Option<Arc<dyn MakeValidator>>,
+    /// Each attempt computes on its own rayon pool of this many threads; `None`: the process's
+    /// shared pool. Several CPU trainers in one process each get their share of the cores, so
+    /// that none forks its row copies and small GEMMs onto threads the others are using, and no
+    /// idle pool thread spins beside them (BENCHMARKS.md, "Trainers on their own threads").
+    pub threads: Option<usize>,
 }
 
 impl TrainerOptions {
@@ -59,6 +64,7 @@ impl TrainerOptions {
             transfer: TransferOptions::default(),
             progress_every: Duration::from_millis(500),
             validators: None,
+            threads: None,
         }
     }
 }
@@ -142,6 +148,19 @@ async fn train_attempt(client: &Client, a: Assignment, opts: &TrainerOptions) {
     let mut last = starting;
     let mut heartbeat = tokio::time::interval(period);
     heartbeat.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    let pool = match opts.threads.map(|n| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .thread_name(move |i| format!("train-{}-{i}", attempt.work.short()))
+            .build()
+    }) {
+        None => None,
+        Some(Ok(pool)) => Some(pool),
+        Some(Err(e)) => {
+            let text = format!("cannot start the training thread pool: {e}");
+            return client.deliver(&failed(attempt, FailureKind::Internal, text)).await;
+        }
+    };
     let worker = {
         let (cancel, data_root, spec) = (Arc::clone(&cancel), opts.data_root.clone(), a.spec);
         let validators = opts.validators.clone();
@@ -150,7 +169,7 @@ async fn train_attempt(client: &Client, a: Assignment, opts: &TrainerOptions) {
         std::thread::Builder::new().name(format!("train-{}", attempt.work.short())).spawn(
             move || {
                 let _span = span.enter();
-                let result = (|| {
+                let work = || {
                     let source = Source::open(
                         &spec.source,
                         Purpose::Train,
@@ -219,7 +238,14 @@ async fn train_attempt(client: &Client, a: Assignment, opts: &TrainerOptions) {
                         }
                     };
                     Ok(Trained { cancelled: outcome.cancelled, validation, best })
-                })();
+                };
+                let result = match pool {
+                    None => work(),
+                    Some(pool) => pool.install(|| {
+                        let _span = span.enter();
+                        work()
+                    }),
+                };
                 let _ = tx.send(FromTraining::Done(result));
             },
         )

@@ -189,14 +189,22 @@ pub fn default_run_dir(name: &str) -> PathBuf {
     Path::new("runs").join(name)
 }
 
-/// Local trainers when `--trainers` is not given. The local peers share one process and its
-/// rayon threads, so on the CPU a second trainer fills the first's serial gaps (data loading,
-/// voxelisation, the optimiser's bookkeeping): the ablation ran 1.26x faster with two trainers
-/// than with one on a 2-core box (BENCHMARKS.md, "The ablation's time budget"). On one GPU a
+/// Local trainers when `--trainers` is not given. On the CPU a second trainer fills the first's
+/// serial gaps (data loading, small GEMMs, the optimiser's bookkeeping): the ablation ran 1.26x
+/// faster with two trainers than with one on a 2-core box when both shared one rayon pool, and
+/// 1.26x faster again with each on its own share of the cores ([`trainer_threads`];
+/// BENCHMARKS.md, "The ablation's time budget", "Trainers on their own threads"). On one GPU a
 /// second trainer would double the device memory, which nothing has measured.
 fn default_trainers(device: ComputeDevice, cores: usize) -> usize {
     let per_cores = cores / 8;
     if device == ComputeDevice::Cpu && cores >= 2 { per_cores.max(2) } else { per_cores.max(1) }
+}
+
+/// The rayon threads of each of `trainers` CPU trainers sharing a process on `cores` cores: an
+/// equal share each (at least one), so that their forks never wait on one another's threads;
+/// `None` (the shared pool) for one trainer or a GPU, whose host work is light.
+fn trainer_threads(device: ComputeDevice, trainers: usize, cores: usize) -> Option<usize> {
+    (device == ComputeDevice::Cpu && trainers > 1).then(|| (cores / trainers).max(1))
 }
 
 fn parse_device(text: &str) -> Result<ComputeDevice> {
@@ -290,6 +298,7 @@ fn spawn_peer(
     device: ComputeDevice,
     data_root: Option<PathBuf>,
     datasets: Vec<protocol::run::RealDataset>,
+    threads: Option<usize>,
     stop: watch::Receiver<bool>,
 ) -> tokio::task::JoinHandle<Result<()>> {
     tokio::spawn(async move {
@@ -302,6 +311,7 @@ fn spawn_peer(
                 let mut opts = trainer::peer::TrainerOptions::new(device);
                 opts.data_root = data_root;
                 opts.validators = Some(std::sync::Arc::new(evaluator::validate::SourceValidation));
+                opts.threads = threads;
                 trainer::peer::serve(&mut client, &opts).await?;
             }
             Role::Evaluator => {
@@ -567,6 +577,7 @@ pub fn run(args: RunArgs, verbose: Verbosity) -> Result<ExitCode> {
             };
             let roles = std::iter::repeat_n(Role::Trainer, trainers)
                 .chain(std::iter::repeat_n(Role::Evaluator, args.evaluators));
+            let threads = trainer_threads(device, trainers, cores);
             for role in roles {
                 peers.push(spawn_peer(
                     peer_bus.clone(),
@@ -575,6 +586,7 @@ pub fn run(args: RunArgs, verbose: Verbosity) -> Result<ExitCode> {
                     device,
                     args.data_root.clone(),
                     datasets.clone(),
+                    threads,
                     stop.clone(),
                 ));
             }
@@ -860,6 +872,9 @@ pub fn peer(args: PeerArgs, verbose: Verbosity) -> Result<ExitCode> {
         .enable_all()
         .build()
         .context("cannot start the async runtime")?;
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let cpu_slots = devices.iter().filter(|d| **d == ComputeDevice::Cpu).count();
+    let threads = trainer_threads(ComputeDevice::Cpu, cpu_slots, cores);
     runtime.block_on(async move {
         let stop = stop_on_signals();
         let tasks: Vec<_> = devices
@@ -872,6 +887,7 @@ pub fn peer(args: PeerArgs, verbose: Verbosity) -> Result<ExitCode> {
                     device,
                     args.data_root.clone(),
                     datasets.clone(),
+                    threads.filter(|_| device == ComputeDevice::Cpu),
                     stop.clone(),
                 )
             })
@@ -1057,6 +1073,16 @@ mod tests {
         assert_eq!(code(2, 3, Some(15)), ExitCode::from(143));
         assert_eq!(code(0, 3, Some(2)), ExitCode::from(130));
         assert_eq!(code(0, 3, None), ExitCode::from(exit::STOPPED));
+    }
+
+    #[test]
+    fn cpu_trainers_of_one_process_share_its_cores_and_one_keeps_the_shared_pool() {
+        assert_eq!(trainer_threads(ComputeDevice::Cpu, 1, 2), None);
+        assert_eq!(trainer_threads(ComputeDevice::Cpu, 2, 2), Some(1));
+        assert_eq!(trainer_threads(ComputeDevice::Cpu, 2, 16), Some(8));
+        assert_eq!(trainer_threads(ComputeDevice::Cpu, 3, 16), Some(5));
+        assert_eq!(trainer_threads(ComputeDevice::Cpu, 4, 2), Some(1));
+        assert_eq!(trainer_threads(ComputeDevice::Gpu(0), 2, 16), None);
     }
 
     #[test]

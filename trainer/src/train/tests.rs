@@ -104,6 +104,23 @@ fn the_same_config_and_seed_give_identical_weights_and_another_seed_does_not() {
     assert!(!same_weights(&a.outcome.checkpoint, &c.outcome.checkpoint));
 }
 
+/// A run trains to the same bits whatever its rayon pool's size: the peers give each CPU
+/// trainer its share of the cores (`TrainerOptions::threads`), so a result must not depend on it.
+#[test]
+fn the_thread_count_of_the_pool_changes_no_bit_of_a_run() {
+    let s = spec(2, 10);
+    let on = |threads| {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("pool");
+        pool.install(|| run(&s, None, None))
+    };
+    let (one, three) = (on(1), on(3));
+    assert!(same_weights(&one.outcome.checkpoint, &three.outcome.checkpoint));
+    assert_eq!(
+        one.losses.iter().map(|l| l.to_bits()).collect::<Vec<_>>(),
+        three.losses.iter().map(|l| l.to_bits()).collect::<Vec<_>>()
+    );
+}
+
 #[test]
 fn resuming_from_a_checkpoint_continues_bit_identically() {
     let s = spec(4, 2);
