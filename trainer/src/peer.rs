@@ -148,15 +148,15 @@ async fn train_attempt(client: &Client, a: Assignment, opts: &TrainerOptions) {
     let mut last = starting;
     let mut heartbeat = tokio::time::interval(period);
     heartbeat.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
-    let pool = match opts.threads.map(|n| {
+    let pool = opts.threads.map(|n| {
         rayon::ThreadPoolBuilder::new()
             .num_threads(n)
             .thread_name(move |i| format!("train-{}-{i}", attempt.work.short()))
             .build()
-    }) {
-        None => None,
-        Some(Ok(pool)) => Some(pool),
-        Some(Err(e)) => {
+    });
+    let pool = match pool.transpose() {
+        Ok(pool) => pool,
+        Err(e) => {
             let text = format!("cannot start the training thread pool: {e}");
             return client.deliver(&failed(attempt, FailureKind::Internal, text)).await;
         }

@@ -874,7 +874,6 @@ pub fn peer(args: PeerArgs, verbose: Verbosity) -> Result<ExitCode> {
         .context("cannot start the async runtime")?;
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let cpu_slots = devices.iter().filter(|d| **d == ComputeDevice::Cpu).count();
-    let threads = trainer_threads(ComputeDevice::Cpu, cpu_slots, cores);
     runtime.block_on(async move {
         let stop = stop_on_signals();
         let tasks: Vec<_> = devices
@@ -887,7 +886,7 @@ pub fn peer(args: PeerArgs, verbose: Verbosity) -> Result<ExitCode> {
                     device,
                     args.data_root.clone(),
                     datasets.clone(),
-                    threads.filter(|_| device == ComputeDevice::Cpu),
+                    trainer_threads(device, cpu_slots, cores),
                     stop.clone(),
                 )
             })

@@ -64,6 +64,9 @@ pub struct Group {
     /// setting (`polarmix_variant: clean-paste` reads the clean labels). Only such rows are set
     /// beside published values and tested for the paper's claims.
     pub comparable: bool,
+    /// Whether the row is the `polarmix_variant: clean-paste` diagnostic (one reason a row is
+    /// not comparable; the table says so in a note).
+    pub diagnostic: bool,
     /// Every resolved key outside the recipe and the noise kind (model, schedule, data, loss
     /// weights...), by name, as sweep files write it: rows are compared only within a setting.
     pub setting: Vec<(&'static str, String)>,
@@ -167,6 +170,7 @@ pub fn collect(sweep: &Sweep, snapshot: &Snapshot) -> Collected {
             })
             .collect();
         let c = &run.spec.components;
+        let diagnostic = c.polarmix_variant == PolarMixVariant::CleanPaste;
         by_key.insert(key, groups.len());
         groups.push(Group {
             values: shown,
@@ -178,8 +182,8 @@ pub fn collect(sweep: &Sweep, snapshot: &Snapshot) -> Collected {
                 npn: c.npn,
                 branch: c.branch,
             },
-            comparable: run.spec.noise.kind == NoiseKind::Symmetric
-                && c.polarmix_variant != PolarMixVariant::CleanPaste,
+            comparable: run.spec.noise.kind == NoiseKind::Symmetric && !diagnostic,
+            diagnostic,
             setting: setting_of(&values),
             runs: vec![scores],
         });

@@ -130,10 +130,7 @@ pub fn build(c: &Collected, paper: &Paper) -> Report {
          switches.",
         table_name(c.layout)
     ));
-    let diagnostic = |g: &Group| {
-        g.setting.iter().any(|(key, value)| *key == "polarmix_variant" && value == "clean-paste")
-    };
-    if c.groups.iter().any(diagnostic) {
+    if c.groups.iter().any(|g| g.diagnostic) {
         notes.push(
             "Rows with polarmix_variant: clean-paste are a diagnostic, not a method (the paste \
              picks instances by the clean labels): no published value is set beside them, and \
