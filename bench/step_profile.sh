@@ -10,7 +10,7 @@ root=$(cd "$(dirname "$0")/.." && pwd)
 bin=$root/target/release/examples/bench_step
 out=$root/bench/out
 mkdir -p "$out"
-[ -x "$bin" ] || { echo "build it first: cargo build --release --locked --workspace --example bench_step" >&2; exit 2; }
+[ -x "$bin" ] || { echo "build it first: cargo build --release --locked -p trainer --example bench_step" >&2; exit 2; }
 echo "load average: $(cut -d' ' -f1-3 /proc/loadavg)"
 RAYON_NUM_THREADS=1 perf record -q -F 499 --call-graph dwarf,32768 -o "$out/step_profile.$size.perf" \
     "$bin" --out "$out/step.rust.t1.json" --no-conv --sizes "$size" --step-repeat "$steps" \
