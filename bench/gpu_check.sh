@@ -74,7 +74,8 @@ if [ -n "$prebuilt" ]; then
     [ -f "$prebuilt/MANIFEST" ] || { say "PREBUILT=$prebuilt: no MANIFEST (bench/gpu_pack.sh writes it)"; exit 2; }
     mkdir -p "$bin"
     for packed in "$prebuilt"/*.xz; do
-        xz -dc "$packed" >"$bin/$(basename "$packed" .xz)" && chmod +x "$bin/$(basename "$packed" .xz)"
+        unpacked="$bin/$(basename "$packed" .xz)"
+        xz -dc "$packed" >"$unpacked" && chmod +x "$unpacked"
     done
     if ! (cd "$bin" && sha256sum --quiet -c "$prebuilt/MANIFEST.sha256") >>"$summary" 2>&1; then
         say "PREBUILT=$prebuilt: the unpacked binaries do not match MANIFEST.sha256 (above)"

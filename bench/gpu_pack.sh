@@ -29,19 +29,18 @@ artifacts() {
         | "\(if .profile.test then "test" else .target.kind[0] end) \(.target.name) \(.executable)"'
 }
 pack() { # LIST KIND TARGET NAME: strip a copy of LIST's KIND TARGET, compress it, record its sha256
-    local source
-    source="$(awk -v kind="$2" -v target="$3" '$1 == kind && $2 == target {print $3}' "$1")"
+    local list="$1" kind="$2" target="$3" name="$4" source
+    source="$(awk -v kind="$kind" -v target="$target" '$1 == kind && $2 == target {print $3}' "$list")"
     [ -n "$source" ] || {
-        echo "gpu pack: cargo built no $2 $3; it built: $(cut -d' ' -f1,2 "$1" | paste -sd,)" >&2
+        echo "gpu pack: cargo built no $kind $target; it built: $(cut -d' ' -f1,2 "$list" | paste -sd,)" >&2
         exit 1
     }
-    set -- "$source" "$4"
-    cp "$1" "$work/$2"
-    strip "$work/$2"
-    (cd "$work" && sha256sum "$2") >>"$dir/MANIFEST.sha256"
-    xz -6 -T0 -c "$work/$2" >"$dir/$2.xz"
-    echo "gpu pack: $2: $(du -h "$work/$2" | cut -f1) stripped, $(du -h "$dir/$2.xz" | cut -f1) packed"
-    rm "$work/$2"
+    cp "$source" "$work/$name"
+    strip "$work/$name"
+    (cd "$work" && sha256sum "$name") >>"$dir/MANIFEST.sha256"
+    xz -6 -T0 -c "$work/$name" >"$dir/$name.xz"
+    echo "gpu pack: $name: $(du -h "$work/$name" | cut -f1) stripped, $(du -h "$dir/$name.xz" | cut -f1) packed"
+    rm "$work/$name"
 }
 
 for feature in $features; do
